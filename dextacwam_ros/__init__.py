@@ -1,0 +1,3 @@
+"""dextacwam_ros: run DexTacWAM on a bimanual robot through ROS 2 in real time."""
+
+__version__ = "0.1.0"
