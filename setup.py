@@ -1,26 +1,17 @@
 """ament_python package: `colcon build` installs lib/dextacwam_ros/<node>; pip installs console scripts."""
 
+import runpy
 from glob import glob
+from pathlib import Path
 
 from setuptools import find_packages, setup
 
 PACKAGE = "dextacwam_ros"
 
-# Every executable: ros2 run dextacwam_ros <name>  (and a console script of the same name).
-NODES = {
-    "camera_node": "dextacwam_ros.nodes.camera_node:main",
-    "tactile_node": "dextacwam_ros.nodes.tactile_node:main",
-    "compressor_node": "dextacwam_ros.nodes.compressor_node:main",
-    "inference_node": "dextacwam_ros.nodes.inference_node:main",
-    "executor_node": "dextacwam_ros.nodes.executor_node:main",
-    "bag_replay": "dextacwam_ros.nodes.bag_replay:main",
-    "bringup": "dextacwam_ros.bringup:main",
-    "make_bag": "dextacwam_ros.recorder.cli:main",
-}
-CONSOLE = [f"{name} = {target}" for name, target in NODES.items()] + [
-    "dextacwam-stack = dextacwam_ros.bringup:main",
-    "dextacwam-make-bag = dextacwam_ros.recorder.cli:main",
-]
+# Every executable comes from the node table (dextacwam_ros/stack.py, standard library only):
+# `ros2 run dextacwam_ros <name>` in a workspace, and a console script of the same name in a venv.
+_stack = runpy.run_path(str(Path(__file__).resolve().parent / PACKAGE / "stack.py"))
+CONSOLE = _stack["console_scripts"]()
 
 setup(
     name=PACKAGE,
