@@ -55,6 +55,8 @@ topics:
   vision: /dextacwam/vision/{view}
   tactile: /dextacwam/tactile/{hand}
   tactile_latent: /dextacwam/tactile_latent/{hand}
+  tactile_latent_timing: /dextacwam/tactile_latent/{hand}/timing   # compressor compute per latent
+  tactile_latent_request: /dextacwam/tactile_latent/request      # inference asks for fresh latents
   chunk_arms: /dextacwam/action_chunk
   chunk_hands: /dextacwam/action_chunk/hands
   chunk_forces: /dextacwam/action_chunk/forces
