@@ -1,0 +1,423 @@
+"""The 30 Hz chunk player: latency matching, one anchor per chunk, blended switches, per-tick clamps, hold.
+
+Pass the *scheduled* tick time as now_ns (PeriodicSchedule.current_tick_ns()): the step played is
+k = round((now - t0) / period), computed in integers, so consecutive ticks advance k by exactly one
+whatever the wake-up jitter (measure that separately with PeriodicSchedule.jitter_ns).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from dextacwam_ros.core import se3
+from dextacwam_ros.core.chunk import Chunk, ChunkLimits, RejectReason, validate_chunk
+from dextacwam_ros.core.errors import ChunkRejected, InputError, ParamError
+from dextacwam_ros.layout import Layout
+
+Array = NDArray[np.float64]
+
+
+class ExecStatus(str, Enum):
+    """What the executor did on a tick."""
+
+    NOT_READY = "NOT_READY"  # nothing measured and nothing commanded yet: no command this tick
+    HOLDING_NO_CHUNK = "HOLDING_NO_CHUNK"  # no chunk played yet: holding the measured pose
+    PLAYING = "PLAYING"
+    BLENDING = "BLENDING"  # switching chunks: interpolating from the old command to the new chunk
+    HOLDING_EXHAUSTED = "HOLDING_EXHAUSTED"  # chunks were played, none covers now: holding the last command
+
+
+@dataclass
+class ExecutorParams:
+    """Executor parameters (ROS parameter names = field names)."""
+
+    blend_steps: int = 5  # ticks over which a chunk switch is blended (0 = no blend)
+    max_chunk_age_s: float = 1.0  # refuse chunks whose t0 is older than this on arrival
+    max_future_s: float = 0.2  # refuse chunks whose t0 is this far ahead of now (clock mismatch)
+    max_trans_m_per_tick: float = 0.02  # per-arm EE translation change per tick (0.6 m/s at 30 Hz)
+    max_rot_rad_per_tick: float = 0.1  # per-arm EE rotation change per tick (3 rad/s at 30 Hz)
+    max_hand_rad_per_tick: float = 0.15  # per hand joint change per tick (4.5 rad/s at 30 Hz)
+    max_rel_trans_m: float = 0.5  # |t| of any T_rel in a chunk
+    max_rel_rot_rad: float = math.pi  # rotation angle of any T_rel in a chunk
+    hand_q_min: float | list[float] = -math.pi  # scalar or one per hand joint (layout order), rad
+    hand_q_max: float | list[float] = math.pi
+    se3_tol: float = 1e-3  # max deviation from SE(3) of relative and anchor poses
+    restart_jump_s: float = 1.0  # clock jump backwards that resets the executor (bag restart)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> ExecutorParams:
+        """Build from a dict (e.g. ROS parameters); unknown keys and bad values raise ParamError."""
+        known = {f.name: f for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - set(known))
+        if unknown:
+            raise ParamError(f"ExecutorParams: unknown parameter(s) {unknown}; known: {sorted(known)}")
+        kw: dict[str, Any] = {}
+        for name, value in d.items():
+            if name == "blend_steps":
+                if isinstance(value, bool) or not float(value).is_integer():
+                    raise ParamError(f"ExecutorParams.blend_steps must be an integer, got {value!r}")
+                kw[name] = int(value)
+            elif name in ("hand_q_min", "hand_q_max"):
+                kw[name] = [float(v) for v in value] if isinstance(value, (list, tuple, np.ndarray)) else float(value)
+            else:
+                try:
+                    kw[name] = float(value)
+                except (TypeError, ValueError) as exc:
+                    raise ParamError(f"ExecutorParams.{name} must be a number, got {value!r}") from exc
+        p = cls(**kw)
+        p.check()
+        return p
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def check(self) -> None:
+        """Raise ParamError for out-of-range values."""
+        if self.blend_steps < 0:
+            raise ParamError(f"ExecutorParams.blend_steps must be >= 0, got {self.blend_steps}")
+        for name in ("max_chunk_age_s", "max_trans_m_per_tick", "max_rot_rad_per_tick", "max_hand_rad_per_tick",
+                     "max_rel_trans_m", "max_rel_rot_rad", "se3_tol", "restart_jump_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ParamError(f"ExecutorParams.{name} must be finite and > 0, got {v}")
+        if not (math.isfinite(self.max_future_s) and self.max_future_s >= 0):
+            raise ParamError(f"ExecutorParams.max_future_s must be finite and >= 0, got {self.max_future_s}")
+
+    def limits(self, layout: Layout) -> ChunkLimits:
+        """The ChunkLimits these parameters imply for the layout."""
+        n_q = len(layout.hand_joint_names)
+        q_min = np.asarray(self.hand_q_min, dtype=np.float64)
+        q_max = np.asarray(self.hand_q_max, dtype=np.float64)
+        for name, q in (("hand_q_min", q_min), ("hand_q_max", q_max)):
+            if q.ndim > 1 or (q.ndim == 1 and q.shape[0] != n_q):
+                raise ParamError(f"ExecutorParams.{name}: expected a scalar or {n_q} values, got shape {q.shape}")
+        if np.any(np.broadcast_to(q_min, (n_q,)) > np.broadcast_to(q_max, (n_q,))):
+            raise ParamError("ExecutorParams: hand_q_min > hand_q_max for some joint")
+        return ChunkLimits.for_layout(
+            layout,
+            max_age_ns=int(self.max_chunk_age_s * 1e9),
+            max_future_ns=int(self.max_future_s * 1e9),
+            max_rel_trans_m=self.max_rel_trans_m,
+            max_rel_rot_rad=self.max_rel_rot_rad,
+            hand_q_min=np.broadcast_to(q_min, (n_q,)).copy(),
+            hand_q_max=np.broadcast_to(q_max, (n_q,)).copy(),
+            se3_tol=self.se3_tol,
+        )
+
+
+@dataclass(frozen=True)
+class Accepted:
+    chunk_id: int
+    first_step: int  # step that would play at the offer time
+
+
+@dataclass(frozen=True)
+class Rejected:
+    chunk_id: int
+    reason: str  # a RejectReason value
+    detail: str
+
+
+@dataclass(frozen=True)
+class Command:
+    """The executor's output for one tick; poses/joints are None only when status is NOT_READY."""
+
+    t_ns: int
+    status: ExecStatus
+    T_ee: dict[str, Array] | None  # hand -> T_base_ee target
+    hand_q: Array | None  # [n_hand_joints], layout.hand_joint_names order
+    chunk_id: int | None
+    step_index: int | None
+    skipped_steps: int  # steps skipped on this tick (latency matching at a switch, or late ticks)
+    clamped: bool
+    blend_alpha: float  # 1.0 unless BLENDING
+
+    @property
+    def has_command(self) -> bool:
+        return self.T_ee is not None and self.hand_q is not None
+
+    @property
+    def T_left(self) -> Array | None:
+        return None if self.T_ee is None else self.T_ee["left"]
+
+    @property
+    def T_right(self) -> Array | None:
+        return None if self.T_ee is None else self.T_ee["right"]
+
+
+@dataclass
+class _Out:
+    T: Array  # [n_hands, 4, 4]
+    q: Array  # [n_hand_joints]
+
+    def copy(self) -> _Out:
+        return _Out(self.T.copy(), self.q.copy())
+
+
+@dataclass
+class _Playing:
+    chunk: Chunk
+    T_abs: Array  # [L, n_hands, 4, 4] = T_anchor . T_rel
+    last_step: int | None = None
+
+    def step(self, now_ns: int, period_ns: int) -> int:
+        return (int(now_ns) - self.chunk.t0_ns + period_ns // 2) // period_ns
+
+    def at(self, k: int) -> _Out:
+        k = min(max(k, 0), self.T_abs.shape[0] - 1)
+        return _Out(self.T_abs[k], np.asarray(self.chunk.hand_targets[k], dtype=np.float64))
+
+
+@dataclass
+class _Blend:
+    source: _Playing | _Out  # a chunk still being played, or a frozen command
+    n: int
+    i: int = 0
+
+
+def _counter_names() -> list[str]:
+    base = ["ticks", "idle_ticks", "ticks_before_first_chunk", "not_ready_ticks", "skipped_steps",
+            "skipped_steps_latency", "skipped_steps_late", "repeated_steps", "clamp_pose", "clamp_hand",
+            "clamped_ticks", "blends", "chunk_switches", "accepted", "rejected", "exhausted", "time_resets"]
+    return base + [f"rejected.{r.value}" for r in RejectReason]
+
+
+class ChunkExecutor:
+    """Plays validated chunks at the tick rate; see docs/executor.md for the timing model."""
+
+    def __init__(self, layout: Layout, params: ExecutorParams | None = None) -> None:
+        self.layout = layout
+        self.params = params or ExecutorParams()
+        self.params.check()
+        self.limits = self.params.limits(layout)
+        self.period_ns = layout.period_ns
+        self.hands = tuple(layout.hands)
+        self.n_q = len(layout.hand_joint_names)
+        self.counters: dict[str, int] = {k: 0 for k in _counter_names()}
+        self._restart_ns = int(self.params.restart_jump_s * 1e9)
+        self._measured_T: dict[str, Array] = {}
+        self._measured_q: Array | None = None
+        self.reset()
+
+    # --- state -------------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget chunks and commands (keeps counters and measured poses)."""
+        self._chunks: list[_Playing] = []
+        self._playing: _Playing | None = None
+        self._blend: _Blend | None = None
+        self._last_out: _Out | None = None
+        self._ever_played = False
+        self._newest_t0_ns: int | None = None
+        self._last_ns: int | None = None
+
+    def _check_clock(self, now_ns: int) -> None:
+        if self._last_ns is not None and self._last_ns - now_ns >= self._restart_ns:
+            last_out = self._last_out
+            self.reset()
+            self._last_out = last_out  # keep holding what we last commanded
+            self._ever_played = last_out is not None
+            self.counters["time_resets"] += 1
+        self._last_ns = now_ns if self._last_ns is None else max(self._last_ns, now_ns)
+
+    def set_measured(self, hand: str, T_base_ee: Array, now_ns: int) -> None:
+        """Latest measured EE pose of an arm: the hold seed until the first chunk plays."""
+        if hand not in self.hands:
+            raise InputError(f"set_measured: unknown hand {hand!r}; expected one of {self.hands}")
+        T = np.asarray(T_base_ee, dtype=np.float64)
+        if T.shape != (4, 4) or not se3.se3_error(T) <= self.params.se3_tol:
+            raise InputError(f"set_measured({hand}): T_base_ee must be a valid 4x4 SE(3) pose, got shape {T.shape}")
+        self._measured_T[hand] = T.copy()
+
+    def set_measured_hand_q(self, q: Array, now_ns: int) -> None:
+        """Latest measured hand joints [n_hand_joints] (layout order): the hand hold seed."""
+        a = np.asarray(q, dtype=np.float64)
+        if a.shape != (self.n_q,) or not np.all(np.isfinite(a)):
+            raise InputError(f"set_measured_hand_q: expected {self.n_q} finite values, got shape {a.shape}")
+        self._measured_q = a.copy()
+
+    def _measured_out(self) -> _Out | None:
+        if self._measured_q is None or any(h not in self._measured_T for h in self.hands):
+            return None
+        return _Out(np.stack([self._measured_T[h] for h in self.hands]), self._measured_q.copy())
+
+    # --- chunks ------------------------------------------------------------------------------
+    def offer(self, chunk: Chunk, anchors: Mapping[str, Array], now_ns: int) -> Accepted | Rejected:
+        """Validate a chunk and compose T_abs = T_anchor . T_rel (one anchor per hand per chunk)."""
+        now_ns = int(now_ns)
+        self._check_clock(now_ns)
+        try:
+            validate_chunk(chunk, now_ns, self.limits)
+            if self._newest_t0_ns is not None and chunk.t0_ns <= self._newest_t0_ns:
+                raise ChunkRejected(RejectReason.NOT_NEWER.value,
+                                    f"t0 {chunk.t0_ns} is not newer than the newest accepted chunk's t0 {self._newest_t0_ns}")
+            T_abs = np.empty_like(np.asarray(chunk.rel_T, dtype=np.float64))
+            for h_i, hand in enumerate(self.hands):
+                A = anchors.get(hand)
+                if A is None:
+                    raise ChunkRejected(RejectReason.BAD_ANCHOR.value, f"no anchor pose for hand {hand!r}")
+                A = np.asarray(A, dtype=np.float64)
+                if A.shape != (4, 4) or not se3.se3_error(A) <= self.params.se3_tol:
+                    raise ChunkRejected(RejectReason.BAD_ANCHOR.value, f"anchor for {hand!r} is not a valid 4x4 SE(3) pose")
+                T_abs[:, h_i] = A[None] @ np.asarray(chunk.rel_T, dtype=np.float64)[:, h_i]
+        except ChunkRejected as rej:
+            self.counters["rejected"] += 1
+            self.counters[f"rejected.{rej.reason_code}"] += 1
+            return Rejected(int(chunk.chunk_id), rej.reason_code, rej.detail)
+        p = _Playing(chunk, T_abs)
+        self._chunks.append(p)
+        self._newest_t0_ns = int(chunk.t0_ns)
+        self.counters["accepted"] += 1
+        return Accepted(int(chunk.chunk_id), p.step(now_ns, self.period_ns))
+
+    def _select(self, now_ns: int) -> _Playing | None:
+        """Newest accepted chunk covering now; drop chunks it supersedes and chunks that ran out."""
+        L = self.layout.chunk_len
+        chosen_i = None
+        for i in range(len(self._chunks) - 1, -1, -1):
+            k = self._chunks[i].step(now_ns, self.period_ns)
+            if 0 <= k < L:
+                chosen_i = i
+                break
+        if chosen_i is None:
+            # keep only chunks not yet started (t0 ahead of now)
+            self._chunks = [c for c in self._chunks if c.step(now_ns, self.period_ns) < 0]
+            return None
+        chosen = self._chunks[chosen_i]
+        self._chunks = self._chunks[chosen_i:]
+        return chosen
+
+    # --- ticks -------------------------------------------------------------------------------
+    def tick(self, now_ns: int) -> Command:
+        """The command for the tick at now_ns (the scheduled tick time)."""
+        now_ns = int(now_ns)
+        self._check_clock(now_ns)
+        c = self.counters
+        c["ticks"] += 1
+        chosen = self._select(now_ns)
+        if chosen is None:
+            return self._hold(now_ns)
+
+        skipped = 0
+        k = chosen.step(now_ns, self.period_ns)
+        if chosen is not self._playing:
+            c["chunk_switches"] += 1
+            skipped = max(0, k)
+            c["skipped_steps_latency"] += skipped
+            src: _Playing | _Out | None
+            if self._playing is not None and self._blend is None:
+                src = self._playing
+            else:
+                src = self._last_out.copy() if self._last_out is not None else self._measured_out()
+            self._blend = _Blend(src, self.params.blend_steps) if (src is not None and self.params.blend_steps > 0) else None
+            if self._blend is not None:
+                c["blends"] += 1
+            self._playing = chosen
+        else:
+            last = chosen.last_step
+            if last is not None and k > last + 1:
+                skipped = k - last - 1
+                c["skipped_steps_late"] += skipped
+            elif last is not None and k <= last:
+                c["repeated_steps"] += 1
+        c["skipped_steps"] += skipped
+        chosen.last_step = k
+        want = chosen.at(k)
+
+        alpha = 1.0
+        status = ExecStatus.PLAYING
+        if self._blend is not None:
+            b = self._blend
+            b.i += 1
+            alpha = min(1.0, b.i / b.n)
+            base = b.source.at(b.source.step(now_ns, self.period_ns)) if isinstance(b.source, _Playing) else b.source
+            want = _Out(
+                np.stack([se3.interpolate(base.T[h], want.T[h], alpha) for h in range(len(self.hands))]),
+                (1.0 - alpha) * base.q + alpha * want.q,
+            )
+            if b.i >= b.n:
+                self._blend = None
+            else:
+                status = ExecStatus.BLENDING
+
+        out, clamped = self._clamp(want)
+        self._last_out = out
+        self._ever_played = True
+        return self._command(now_ns, status, out, chosen.chunk.chunk_id, k, skipped, clamped, alpha)
+
+    def _clamp(self, want: _Out) -> tuple[_Out, bool]:
+        prev = self._last_out if self._last_out is not None else (self._measured_out() if not self._ever_played else None)
+        if prev is None:
+            return want.copy(), False
+        p = self.params
+        T = np.empty_like(want.T)
+        pose_clamped = False
+        for h in range(len(self.hands)):
+            T[h], cl = se3.step_towards(prev.T[h], want.T[h], p.max_trans_m_per_tick, p.max_rot_rad_per_tick)
+            pose_clamped |= cl
+        dq = want.q - prev.q
+        hand_clamped = bool(np.any(np.abs(dq) > p.max_hand_rad_per_tick))
+        q = prev.q + np.clip(dq, -p.max_hand_rad_per_tick, p.max_hand_rad_per_tick)
+        if pose_clamped:
+            self.counters["clamp_pose"] += 1
+        if hand_clamped:
+            self.counters["clamp_hand"] += 1
+        if pose_clamped or hand_clamped:
+            self.counters["clamped_ticks"] += 1
+        return _Out(T, q), pose_clamped or hand_clamped
+
+    def _hold(self, now_ns: int) -> Command:
+        c = self.counters
+        if self._playing is not None:
+            c["exhausted"] += 1
+            self._playing = None
+            self._blend = None
+        if self._ever_played and self._last_out is not None:
+            c["idle_ticks"] += 1
+            return self._command(now_ns, ExecStatus.HOLDING_EXHAUSTED, self._last_out, None, None, 0, False, 1.0)
+        c["ticks_before_first_chunk"] += 1
+        seed = self._measured_out()
+        if seed is None:
+            c["not_ready_ticks"] += 1
+            return Command(now_ns, ExecStatus.NOT_READY, None, None, None, None, 0, False, 1.0)
+        return self._command(now_ns, ExecStatus.HOLDING_NO_CHUNK, seed, None, None, 0, False, 1.0)
+
+    def _command(self, now_ns: int, status: ExecStatus, out: _Out, chunk_id: int | None, step: int | None,
+                 skipped: int, clamped: bool, alpha: float) -> Command:
+        return Command(
+            t_ns=now_ns,
+            status=status,
+            T_ee={h: out.T[i].copy() for i, h in enumerate(self.hands)},
+            hand_q=out.q.copy(),
+            chunk_id=None if chunk_id is None else int(chunk_id),
+            step_index=step,
+            skipped_steps=int(skipped),
+            clamped=bool(clamped),
+            blend_alpha=float(alpha),
+        )
+
+    # --- reporting ---------------------------------------------------------------------------
+    @property
+    def playing_chunk_id(self) -> int | None:
+        return None if self._playing is None else int(self._playing.chunk.chunk_id)
+
+    @property
+    def newest_t0_ns(self) -> int | None:
+        return self._newest_t0_ns
+
+    def steps_left(self, now_ns: int) -> int:
+        """Steps of the newest accepted chunk still ahead of now (0 when none)."""
+        if not self._chunks:
+            return 0
+        newest = self._chunks[-1]
+        return max(0, self.layout.chunk_len - max(0, newest.step(int(now_ns), self.period_ns)))
+
+    def snapshot(self) -> dict[str, float]:
+        return {f"executor.{k}": float(v) for k, v in self.counters.items()}
