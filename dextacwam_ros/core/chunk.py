@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from enum import Enum
+from enum import StrEnum
 
 import numpy as np
 from numpy.typing import NDArray
@@ -16,7 +16,7 @@ from dextacwam_ros.layout import Layout
 Array = NDArray[np.float64]
 
 
-class RejectReason(str, Enum):
+class RejectReason(StrEnum):
     """Stable reason codes for refused chunks (counted as `rejected.<code>`)."""
 
     INCOMPLETE = "INCOMPLETE"  # wrong number of steps or wrong array shapes
@@ -132,31 +132,37 @@ def validate_chunk(chunk: Chunk, now_ns: int, limits: ChunkLimits) -> None:
 
     t0, now = int(chunk.t0_ns), int(now_ns)
     if t0 - now > limits.max_future_ns:
-        raise _reject(RejectReason.FROM_FUTURE, f"t0 is {(t0 - now) / 1e6:.1f} ms ahead of now (max {limits.max_future_ns / 1e6:.1f} ms)")
+        ahead_ms, max_ms = (t0 - now) / 1e6, limits.max_future_ns / 1e6
+        raise _reject(RejectReason.FROM_FUTURE, f"t0 is {ahead_ms:.1f} ms ahead of now (max {max_ms:.1f} ms)")
     if now - t0 > limits.max_age_ns:
-        raise _reject(RejectReason.TOO_OLD, f"t0 is {(now - t0) / 1e6:.1f} ms old (max {limits.max_age_ns / 1e6:.1f} ms)")
+        age_ms, max_ms = (now - t0) / 1e6, limits.max_age_ns / 1e6
+        raise _reject(RejectReason.TOO_OLD, f"t0 is {age_ms:.1f} ms old (max {max_ms:.1f} ms)")
     t_last = t0 + (L - 1) * limits.period_ns
     if t_last < now:
-        raise _reject(RejectReason.IN_PAST, f"last step at t0+{(L - 1) * limits.period_ns / 1e6:.1f} ms is {(now - t_last) / 1e6:.1f} ms in the past")
+        raise _reject(RejectReason.IN_PAST, f"its last step is {(now - t_last) / 1e6:.1f} ms in the past")
 
     err = _se3_errors(rel)
     worst = np.unravel_index(int(np.argmax(err)), err.shape)
     if err[worst] > limits.se3_tol:
-        raise _reject(RejectReason.INVALID_SE3, f"rel_T[{worst[0]}, {worst[1]}] deviates {err[worst]:.2e} from SE(3) (tol {limits.se3_tol:g})")
+        raise _reject(RejectReason.INVALID_SE3,
+                      f"rel_T[{worst[0]}, {worst[1]}] deviates {err[worst]:.2e} from SE(3) (tol {limits.se3_tol:g})")
     trans = np.linalg.norm(rel[..., :3, 3], axis=-1)
     i, h = np.unravel_index(int(np.argmax(trans)), trans.shape)
     if trans[i, h] > limits.max_rel_trans_m:
-        raise _reject(RejectReason.REL_TRANSLATION_OUT_OF_BOUNDS, f"rel_T[{i}, {h}] translation {trans[i, h]:.3f} m > {limits.max_rel_trans_m:g} m")
+        raise _reject(RejectReason.REL_TRANSLATION_OUT_OF_BOUNDS,
+                      f"rel_T[{i}, {h}] translation {trans[i, h]:.3f} m > {limits.max_rel_trans_m:g} m")
     ang = se3.rotation_angle(rel[..., :3, :3])
     i, h = np.unravel_index(int(np.argmax(ang)), ang.shape)
     if ang[i, h] > limits.max_rel_rot_rad:
-        raise _reject(RejectReason.REL_ROTATION_OUT_OF_BOUNDS, f"rel_T[{i}, {h}] rotation {ang[i, h]:.3f} rad > {limits.max_rel_rot_rad:g} rad")
+        raise _reject(RejectReason.REL_ROTATION_OUT_OF_BOUNDS,
+                      f"rel_T[{i}, {h}] rotation {ang[i, h]:.3f} rad > {limits.max_rel_rot_rad:g} rad")
     q_min = np.broadcast_to(np.asarray(limits.hand_q_min, dtype=np.float64), hand.shape[1:])
     q_max = np.broadcast_to(np.asarray(limits.hand_q_max, dtype=np.float64), hand.shape[1:])
     bad = (hand < q_min) | (hand > q_max)
     if np.any(bad):
-        i, j = (int(x) for x in np.argwhere(bad)[0])
-        raise _reject(RejectReason.HAND_OUT_OF_LIMITS, f"hand_targets[{i}, {j}] = {hand[i, j]:.3f} rad outside [{q_min[j]:.3f}, {q_max[j]:.3f}]")
+        bi, bj = (int(x) for x in np.argwhere(bad)[0])
+        raise _reject(RejectReason.HAND_OUT_OF_LIMITS,
+                      f"hand_targets[{bi}, {bj}] = {hand[bi, bj]:.3f} rad outside [{q_min[bj]:.3f}, {q_max[bj]:.3f}]")
 
 
 def _se3_errors(T: Array) -> Array:

@@ -10,8 +10,8 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
-from enum import Enum
+from dataclasses import dataclass
+from enum import StrEnum
 from typing import Any
 
 import numpy as np
@@ -25,7 +25,7 @@ from dextacwam_ros.layout import Layout
 Array = NDArray[np.float64]
 
 
-class ExecStatus(str, Enum):
+class ExecStatus(StrEnum):
     """What the executor did on a tick."""
 
     NOT_READY = "NOT_READY"  # nothing measured and nothing commanded yet: no command this tick

@@ -103,6 +103,7 @@ class PoseHistory:
             return self._T[i].copy()
         ta, tb = self._t[i - 1], self._t[i]
         if tb - ta > max_gap_ns:
-            raise PoseUnavailable("GAP_TOO_LARGE", f"poses around t are {(tb - ta) / 1e6:.1f} ms apart (max {max_gap_ns / 1e6:.1f} ms)")
+            gap_ms, max_ms = (tb - ta) / 1e6, max_gap_ns / 1e6
+            raise PoseUnavailable("GAP_TOO_LARGE", f"poses around t are {gap_ms:.1f} ms apart (max {max_ms:.1f} ms)")
         alpha = (t - ta) / (tb - ta)
         return se3.interpolate(self._T[i - 1], self._T[i], alpha)

@@ -24,6 +24,8 @@ from dextacwam_ros.layout import Layout
 
 Array = NDArray[np.float64]
 
+_NEVER_NS = 2**62
+
 
 @dataclass
 class SimResult:
@@ -67,7 +69,9 @@ def simulate_sync(latencies_s: Sequence[float], layout: Layout) -> SimResult:
 def reference_pose(t_s: float, hand_i: int) -> Array:
     """A smooth bimanual EE reference trajectory (m, rad) used by the simulation."""
     s = 1.0 if hand_i == 0 else -1.0
-    xyz = np.array([0.4 + 0.05 * math.sin(1.3 * t_s), s * (0.25 + 0.04 * math.sin(0.9 * t_s + 0.5)), 0.3 + 0.03 * math.cos(1.1 * t_s)])
+    xyz = np.array([0.4 + 0.05 * math.sin(1.3 * t_s),
+                    s * (0.25 + 0.04 * math.sin(0.9 * t_s + 0.5)),
+                    0.3 + 0.03 * math.cos(1.1 * t_s)])
     rotvec = np.array([0.2 * math.sin(0.7 * t_s), 0.15 * math.cos(0.8 * t_s), s * 0.3 * math.sin(0.5 * t_s)])
     return se3.make_pose(se3.so3_exp(rotvec), xyz)
 
@@ -110,14 +114,15 @@ def simulate_async(
     chunk_id = 0
 
     while next_tick <= end_ns:
-        lands = in_flight[1] if in_flight else math.inf
+        lands = in_flight[1] if in_flight else _NEVER_NS
         t = min(next_tick, next_frame, lands)
         if t == lands and in_flight is not None:
             t_obs = in_flight[0]
             in_flight = None
             anchors = {h: hist[i].at(t_obs, max_gap_ns=2 * P) for i, h in enumerate(layout.hands)}
             steps_s = (t_obs + np.arange(L) * P) / 1e9
-            rel = np.stack([np.stack([se3.relative(anchors[h], reference_pose(ts, i)) for i, h in enumerate(layout.hands)]) for ts in steps_s])
+            rel = np.stack([np.stack([se3.relative(anchors[h], reference_pose(ts, i)) for i, h in enumerate(layout.hands)])
+                            for ts in steps_s])
             q = np.stack([reference_hand_q(ts, n_q) for ts in steps_s])
             chunk_id += 1
             r = ex.offer(Chunk(t_obs, rel, q, chunk_id, int(t)), anchors, int(t))
