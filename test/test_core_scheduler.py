@@ -62,23 +62,26 @@ def test_cold_start_uses_the_configured_estimate_until_measured() -> None:
 def test_should_start_rules_no_chunk_deadline_cadence_busy_min_period() -> None:
     p = SchedulerParams(cold_start_latency_s=0.5, margin_steps=6, min_replan_period_s=0.3, max_replan_period_s=0.9)
     s = InferenceScheduler(LAY, p)
-    assert s.should_start(0, None, busy=False) and s.last_reason == "no_chunk"
     assert not s.should_start(0, None, busy=True)
-    s.started(0)
+    assert s.should_start(0, None, busy=False) and s.last_reason == "no_chunk"  # recorded as a start
+    assert s.counters["starts"] == 1 and s.counters["starts_no_chunk"] == 1
     assert not s.should_start(int(0.2e9), None, busy=False)  # min replan period
     t0 = int(0.1e9)
     deadline = t0 + (L - 6) * P - int(0.5e9)
     assert s.start_deadline_ns(t0) == deadline
     assert not s.should_start(int(0.5e9), t0, busy=False)
     assert s.should_start(int(0.9e9), t0, busy=False) and s.last_reason == "cadence"
+    assert not s.should_start(int(1.0e9), t0, busy=False)  # the cadence start was recorded
     # a large latency estimate moves the deadline before the cadence time
     s2 = InferenceScheduler(LAY, SchedulerParams(cold_start_latency_s=1.2, max_replan_period_s=0.0))
     s2.started(0)
     t = s2.start_deadline_ns(t0)
     assert not s2.should_start(t - 1, t0, busy=False)
-    assert s2.should_start(t, t0, busy=False) and s2.last_reason == "deadline"
+    assert s2.should_start(t, t0, busy=False, record=False) and s2.last_reason == "deadline"
+    assert s2.should_start(t, t0, busy=False, record=False)  # a pure query changes nothing
     s2.started(t)
-    assert s2.counters["starts_deadline"] == 1
+    assert s2.counters["starts_deadline"] == 1 and s2.counters["starts"] == 2
+    assert not s2.should_start(t + 1, t0, busy=False)
 
 
 def test_scheduler_params_from_dict_validates() -> None:

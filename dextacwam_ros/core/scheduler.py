@@ -74,9 +74,10 @@ class InferenceScheduler:
     (a) no chunk yet, (b) now >= t0 + (L - margin_steps) * period - latency_estimate (deadline),
     (c) >= max_replan_period since the last start (regular replanning, so chunks overlap).
 
-    latency_estimate = safety_factor * p95 of the last `window` obs->chunk latencies, or
-    cold_start_latency_s until min_samples are measured. Call `started(now_ns)` when an inference
-    actually starts and `record_latency(ms)` when its chunk is published.
+    latency_estimate = safety_factor * p95 of the last `window` measured latencies (start of an
+    inference -> its chunk published), or cold_start_latency_s until min_samples are measured.
+    should_start() records the start when it returns True (record=False: a pure query, then call
+    started(now_ns) yourself); call record_latency(ms) when the chunk is published.
     """
 
     def __init__(self, layout: Layout, params: SchedulerParams | None = None) -> None:
@@ -92,7 +93,7 @@ class InferenceScheduler:
 
     # --- latency -----------------------------------------------------------------------------
     def record_latency(self, ms: float) -> None:
-        """One measured obs->chunk-published latency in ms."""
+        """One measured latency in ms: inference start (observation) -> chunk published."""
         v = float(ms)
         if not (math.isfinite(v) and v >= 0):
             raise InputError(f"record_latency: latency must be finite and >= 0 ms, got {ms!r}")
@@ -119,8 +120,8 @@ class InferenceScheduler:
         return int(chunk_t0_ns) + (self.chunk_len - self.params.margin_steps) * self.period_ns - self.latency_estimate_ns()
 
     # --- decision ----------------------------------------------------------------------------
-    def should_start(self, now_ns: int, current_chunk_t0_ns: int | None, busy: bool) -> bool:
-        """Whether to start an inference now (does not change state; call started() when it does)."""
+    def should_start(self, now_ns: int, current_chunk_t0_ns: int | None, busy: bool, record: bool = True) -> bool:
+        """Whether to start an inference now; with record=True a True answer counts as started at now_ns."""
         now_ns = int(now_ns)
         p = self.params
         if self._last_start_ns is not None and self._last_start_ns - now_ns >= int(p.restart_jump_s * 1e9):
@@ -138,6 +139,8 @@ class InferenceScheduler:
             self.last_reason = "deadline"
         elif p.max_replan_period_s > 0 and (since is None or since >= int(p.max_replan_period_s * 1e9)):
             self.last_reason = "cadence"
+        if self.last_reason and record:
+            self.started(now_ns)
         return bool(self.last_reason)
 
     def started(self, now_ns: int) -> None:

@@ -134,7 +134,6 @@ def simulate_async(
             for i in range(n_h):
                 hist[i].add(t, reference_pose(t / 1e9, i))
             if sch.should_start(t, newest_t0, busy=in_flight is not None):
-                sch.started(t)
                 in_flight = (t, t + int(lat[i_lat % len(lat)] * 1e9))
                 i_lat += 1
             next_frame += P
