@@ -1,0 +1,180 @@
+"""Checkpoint I/O: safetensors only, config embedded; strict key/shape matching; pickle refused."""
+
+from __future__ import annotations
+
+import json
+import logging
+import struct
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors import safe_open
+from safetensors.torch import save_file
+
+from dextacwam_ros.model.config import ModelConfig, config_from_dict
+from dextacwam_ros.model.dextacwam import DexTacWAM, build_model
+from dextacwam_ros.model.errors import CheckpointError, ModelConfigError, NormStatsError
+from dextacwam_ros.model.norm_stats import NormStats
+
+log = logging.getLogger(__name__)
+
+FORMAT = "dextacwam_ros.model/1"
+MODEL_PREFIX = "model."
+STATS_PREFIX = "norm_stats."
+# Fields that may differ between a checkpoint and the expected config without changing the weights.
+_RUNTIME_FIELDS = {"name", "inference", "vae.path", "vae.seed", "dit.path", "loss"}
+
+
+@dataclass
+class CheckpointInfo:
+    """What load_checkpoint found and loaded."""
+
+    path: str
+    config_name: str
+    n_tensors: int
+    has_norm_stats: bool
+    vae_source: str
+    missing: list[str] = field(default_factory=list)
+    unexpected: list[str] = field(default_factory=list)
+    mismatched: list[str] = field(default_factory=list)
+
+
+def refuse_non_safetensors(path: Path) -> None:
+    """Raise CheckpointError for a missing file, a pickle / torch.save file, or anything not safetensors."""
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such checkpoint file")
+    with open(path, "rb") as fh:
+        head = fh.read(16)
+    if head[:1] == b"\x80" or head[:4] == b"PK\x03\x04":
+        kind = "a pickle" if head[:1] == b"\x80" else "a torch.save zip (pickle inside)"
+        raise CheckpointError(
+            f"{path}: is {kind} file; refusing to unpickle it (code execution risk). "
+            "Convert it to safetensors in a trusted environment."
+        )
+    if len(head) < 9:
+        raise CheckpointError(f"{path}: too short to be a safetensors file ({len(head)} bytes)")
+    (n_header,) = struct.unpack("<Q", head[:8])
+    if head[8:9] != b"{" or n_header > path.stat().st_size:
+        raise CheckpointError(f"{path}: not a safetensors file (bad header)")
+
+
+def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[prefix + k] = list(v) if isinstance(v, tuple) else v
+    return out
+
+
+def config_differences(a: ModelConfig, b: ModelConfig) -> list[str]:
+    """Structural fields that differ ("field: a != b"), ignoring runtime-only fields."""
+    fa, fb = _flatten(a.to_dict()), _flatten(b.to_dict())
+    diffs = []
+    for k in sorted(set(fa) | set(fb)):
+        if k in _RUNTIME_FIELDS or k.split(".")[0] in _RUNTIME_FIELDS:
+            continue
+        if fa.get(k) != fb.get(k):
+            diffs.append(f"{k}: {fa.get(k)!r} != {fb.get(k)!r}")
+    # Layout widths matter even if the file path is the same name.
+    for attr in ("action_dim", "state_dim", "num_views", "t_lat"):
+        if getattr(a, attr) != getattr(b, attr):
+            diffs.append(f"{attr}: {getattr(a, attr)} != {getattr(b, attr)}")
+    return diffs
+
+
+def save_checkpoint(path: str | Path, model: DexTacWAM, stats: NormStats | None = None) -> None:
+    """Write model weights (+ optional norm stats) and the config to one safetensors file."""
+    tensors = {MODEL_PREFIX + k: v.detach().contiguous().cpu() for k, v in model.state_dict().items()}
+    if stats is not None:
+        if stats.state_dim != model.cfg.state_dim or stats.action_dim != model.cfg.action_dim:
+            raise NormStatsError(
+                f"norm stats widths state {stats.state_dim} / action {stats.action_dim} do not match the model "
+                f"({model.cfg.state_dim} / {model.cfg.action_dim})"
+            )
+        for k, a in stats.to_arrays(STATS_PREFIX).items():
+            tensors[k] = torch.from_numpy(a.copy())
+    meta = {
+        "format": FORMAT,
+        "config": model.cfg.to_json(),
+        "has_norm_stats": "1" if stats is not None else "0",
+        "vae_source": model.vae_source,
+    }
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    save_file(tensors, str(path), metadata=meta)
+
+
+def load_checkpoint(
+    path: str | Path, strict: bool = True, config: ModelConfig | None = None, device: str | torch.device = "cpu"
+) -> tuple[DexTacWAM, NormStats | None, CheckpointInfo]:
+    """Load (model, stats or None, info); strict: any missing/unexpected/mis-shaped key is an error.
+
+    `config`, when given, is the config the caller expects: structural differences are refused.
+    """
+    p = Path(path)
+    refuse_non_safetensors(p)
+    try:
+        fh = safe_open(str(p), framework="pt", device="cpu")
+    except Exception as exc:  # noqa: BLE001 - safetensors raises several types for corrupt files
+        raise CheckpointError(f"{p}: cannot be read as safetensors ({exc})") from None
+    meta = fh.metadata() or {}
+    if meta.get("format") != FORMAT or "config" not in meta:
+        raise CheckpointError(f"{p}: not a dextacwam_ros checkpoint (metadata format={meta.get('format')!r})")
+    try:
+        cfg = config_from_dict(json.loads(meta["config"]), where=f"{p} embedded config")
+    except (ModelConfigError, json.JSONDecodeError) as exc:
+        raise CheckpointError(f"{p}: embedded config is invalid: {exc}") from None
+    if config is not None:
+        diffs = config_differences(cfg, config)
+        if diffs:
+            raise CheckpointError(f"{p}: checkpoint config does not match the expected config: " + "; ".join(diffs))
+    cfg = cfg.replace(vae={"path": None}, dit={"path": None})  # the weights come from this file
+
+    keys = list(fh.keys())
+    model_keys = {k[len(MODEL_PREFIX):]: k for k in keys if k.startswith(MODEL_PREFIX)}
+    model = build_model(cfg, seed=0, device="cpu")
+    own = model.state_dict()
+    missing = sorted(set(own) - set(model_keys))
+    unexpected = sorted(set(model_keys) - set(own)) + sorted(
+        k for k in keys if not k.startswith(MODEL_PREFIX) and not k.startswith(STATS_PREFIX)
+    )
+    mismatched = []
+    sd: dict[str, torch.Tensor] = {}
+    for k, full in model_keys.items():
+        if k not in own:
+            continue
+        t = fh.get_tensor(full)
+        if tuple(t.shape) != tuple(own[k].shape):
+            mismatched.append(f"{k}: file {list(t.shape)} vs model {list(own[k].shape)}")
+            continue
+        sd[k] = t
+    if strict and (missing or unexpected or mismatched):
+        raise CheckpointError(
+            f"{p}: checkpoint does not match its model: {len(missing)} missing {missing[:20]}, "
+            f"{len(unexpected)} unexpected {unexpected[:20]}, {len(mismatched)} mis-shaped {mismatched[:20]}"
+        )
+    model.load_state_dict(sd, strict=False)
+    stats = None
+    if meta.get("has_norm_stats") == "1":
+        arrays = {k: fh.get_tensor(k).numpy() for k in keys if k.startswith(STATS_PREFIX)}
+        try:
+            stats = NormStats.from_arrays(arrays, prefix=STATS_PREFIX)
+        except NormStatsError as exc:
+            raise CheckpointError(f"{p}: norm stats invalid: {exc}") from None
+    model.vae_source = f"loaded from checkpoint {p} (saved: {meta.get('vae_source', '?')})"
+    model = model.to(device).eval()
+    info = CheckpointInfo(
+        path=str(p),
+        config_name=cfg.name,
+        n_tensors=len(sd),
+        has_norm_stats=stats is not None,
+        vae_source=model.vae_source,
+        missing=missing,
+        unexpected=unexpected,
+        mismatched=mismatched,
+    )
+    log.info("checkpoint %s: config %s, %d tensors, norm stats %s", p, cfg.name, len(sd), info.has_norm_stats)
+    return model, stats, info

@@ -1,0 +1,307 @@
+"""ModelConfig: the DexTacWAM model hyper-parameters, loaded from params/model_<name>.yaml."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from dextacwam_ros.layout import Layout, load_layout, params_dir
+from dextacwam_ros.model.errors import ModelConfigError
+
+COMPRESSOR_VARIANTS: dict[str, dict[str, Any]] = {
+    # name in the paper's ablation table -> (pooling, pose injection, space-time refinement, finger ids)
+    "cross_attn": {"pooling": "cross", "pose": False, "temporal": False, "finger_id": True},
+    "self_attn": {"pooling": "self", "pose": False, "temporal": False, "finger_id": True},
+    "self_attn_pose": {"pooling": "self", "pose": True, "temporal": False, "finger_id": True},
+    "self_attn_temporal": {"pooling": "self", "pose": False, "temporal": True, "finger_id": True},
+    "full": {"pooling": "self", "pose": True, "temporal": True, "finger_id": True},
+    "full_no_finger_id": {"pooling": "self", "pose": True, "temporal": True, "finger_id": False},
+}
+
+
+@dataclass(frozen=True)
+class VAEConfig:
+    """LTX-Video VAE (diffusers AutoencoderKLLTXVideo) constructor fields, or a local weights path."""
+
+    path: str | None = None  # local diffusers dir or .safetensors; None -> build from config + seed
+    seed: int = 0
+    block_out_channels: tuple[int, ...] = (128, 256, 512, 512)
+    layers_per_block: tuple[int, ...] = (4, 3, 3, 3, 4)
+    spatio_temporal_scaling: tuple[bool, ...] = (True, True, True, False)
+    patch_size: int = 4
+    patch_size_t: int = 1
+    scaling_factor: float = 1.0
+
+
+@dataclass(frozen=True)
+class CompressorConfig:
+    """Finger- and pose-aware tactile compressor (paper appendix "Multi-Finger Tactile Encoder")."""
+
+    variant: str = "full"
+    heads: int = 8
+    set_layers: int = 3
+    ffn_dim: int = 1024
+    pose_hidden: int = 128
+    st_blocks: int = 2
+    st_heads: int = 8
+    st_ffn_dim: int = 512
+    flow_hidden: int = 64  # stage-1 flow heads
+    flow_channels: int = 3  # dx, dy, divergence
+    flow_upsample: int = 4  # 6x8 latent grid -> 24x32 flow grid
+
+    @property
+    def flags(self) -> dict[str, Any]:
+        return COMPRESSOR_VARIANTS[self.variant]
+
+
+@dataclass(frozen=True)
+class DiTConfig:
+    """Visuo-tactile world model: an LTX-Video transformer run over views."""
+
+    path: str | None = None  # optional local LTX transformer dir / .safetensors to load by name
+    num_layers: int = 28
+    heads: int = 32
+    head_dim: int = 64
+    caption_channels: int = 4096
+    text_tokens: int = 64
+    num_tasks: int = 8
+    cross_view_every: int = 3  # blocks with index % 3 == 0 attend across all views jointly
+    tactile_future_input: str = "noise"  # "noise": tactile futures are co-denoised; "observed": clean
+
+    @property
+    def inner_dim(self) -> int:
+        return self.heads * self.head_dim
+
+
+@dataclass(frozen=True)
+class ActionConfig:
+    """Action expert: one block per DiT block, cross-attending that block's hidden states."""
+
+    heads: int = 16
+    head_dim: int = 32
+    ffn_mult: int = 4
+    kv_norm: bool = True  # per-modality parameter-free RMSNorm of the K/V sequence (paper Eq. 4)
+    kv_norm_eps: float = 1e-6
+    rope_theta: float = 10000.0
+
+    @property
+    def inner_dim(self) -> int:
+        return self.heads * self.head_dim
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """Loss weights (paper Eq. 3 and Table "Training configurations")."""
+
+    lambda_v: float = 1.0
+    lambda_tau: float = 1.0
+    cond_noise: float = 0.1  # noise added to clean memory latents during training
+    lambda_loc: float = 1.0  # stage 1, post-fusion flow head
+    lambda_loc_pre: float = 0.3  # stage 1, pre-fusion flow head
+
+
+@dataclass(frozen=True)
+class InferenceConfig:
+    """Chunk prediction defaults."""
+
+    num_steps: int = 10
+    sigma_shift: float = 1.0
+    seed: int = 42
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """All DexTacWAM hyper-parameters; layout facts (sizes, widths, order) come from the layout file."""
+
+    name: str = "unnamed"
+    layout: str | None = None  # path to a layout YAML; None -> params/layout.yaml
+    latent_channels: int = 128
+    memory_frames: int = 4
+    video_chunk_frames: int = 9
+    num_visual_views: int = 3
+    tactile_mode: str = "compressed"  # "compressed": 2 hand views; "uncompressed": 10 fingertip views
+    vae: VAEConfig = field(default_factory=VAEConfig)
+    compressor: CompressorConfig = field(default_factory=CompressorConfig)
+    dit: DiTConfig = field(default_factory=DiTConfig)
+    action: ActionConfig = field(default_factory=ActionConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    inference: InferenceConfig = field(default_factory=InferenceConfig)
+
+    # ---- derived facts -------------------------------------------------------------------
+    @property
+    def lay(self) -> Layout:
+        return load_layout(self.layout)
+
+    @property
+    def image_hw(self) -> tuple[int, int]:
+        return self.lay.image_hw
+
+    @property
+    def spatial_compression(self) -> int:
+        return self.vae.patch_size * 2 ** sum(self.vae.spatio_temporal_scaling)
+
+    @property
+    def temporal_compression(self) -> int:
+        return self.vae.patch_size_t * 2 ** sum(self.vae.spatio_temporal_scaling)
+
+    @property
+    def latent_hw(self) -> tuple[int, int]:
+        h, w = self.image_hw
+        return h // self.spatial_compression, w // self.spatial_compression
+
+    @property
+    def t_future(self) -> int:
+        """Latent slots of the future video clip: chunk // 8 + 1 (the causal VAE's first frame is alone)."""
+        return self.video_chunk_frames // self.temporal_compression + 1
+
+    @property
+    def t_lat(self) -> int:
+        """T_lat = mem_size + floor(chunk / 8) + 1 (appendix, tactile encoder details)."""
+        return self.memory_frames + self.t_future
+
+    @property
+    def tokens_per_view(self) -> int:
+        h, w = self.latent_hw
+        return self.t_lat * h * w
+
+    @property
+    def fingers_per_hand(self) -> int:
+        return len(self.lay.fingers)
+
+    @property
+    def num_hands(self) -> int:
+        return len(self.lay.hands)
+
+    @property
+    def num_tactile_views(self) -> int:
+        return self.num_hands if self.tactile_mode == "compressed" else self.num_hands * self.fingers_per_hand
+
+    @property
+    def num_views(self) -> int:
+        return self.num_visual_views + self.num_tactile_views
+
+    @property
+    def action_chunk(self) -> int:
+        return self.lay.chunk_len
+
+    @property
+    def action_dim(self) -> int:
+        return self.lay.action.width
+
+    @property
+    def state_dim(self) -> int:
+        return self.lay.state.width
+
+    @property
+    def hand_pose_dim(self) -> int:
+        return len(self.lay.joints[f"{self.lay.hands[0]}_hand"])
+
+    # ---- (de)serialisation -----------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+    def replace(self, **changes: Any) -> ModelConfig:
+        """Copy with top-level fields replaced; nested sections may be given as dicts of changes."""
+        out: dict[str, Any] = {}
+        for k, v in changes.items():
+            cur = getattr(self, k, None)
+            if dataclasses.is_dataclass(cur) and isinstance(v, dict):
+                out[k] = dataclasses.replace(cur, **v)
+            else:
+                out[k] = v
+        cfg = dataclasses.replace(self, **out)
+        validate_config(cfg)
+        return cfg
+
+
+_SECTIONS: dict[str, type] = {
+    "vae": VAEConfig,
+    "compressor": CompressorConfig,
+    "dit": DiTConfig,
+    "action": ActionConfig,
+    "loss": LossConfig,
+    "inference": InferenceConfig,
+}
+
+
+def _coerce(cls: type, data: dict[str, Any], where: str) -> Any:
+    known = {f.name: f for f in fields(cls)}
+    unknown = sorted(set(data) - set(known))
+    if unknown:
+        raise ModelConfigError(f"{where}: unknown field(s) {unknown}; known: {sorted(known)}")
+    kwargs: dict[str, Any] = {}
+    for k, v in data.items():
+        if isinstance(v, list):
+            v = tuple(v)
+        kwargs[k] = v
+    return cls(**kwargs)
+
+
+def config_from_dict(data: dict[str, Any], where: str = "model config") -> ModelConfig:
+    """Build and validate a ModelConfig from a plain dict (YAML or checkpoint metadata)."""
+    if not isinstance(data, dict):
+        raise ModelConfigError(f"{where}: expected a mapping, got {type(data).__name__}")
+    top: dict[str, Any] = {}
+    for k, v in data.items():
+        if k in _SECTIONS:
+            if not isinstance(v, dict):
+                raise ModelConfigError(f"{where}: section {k!r} must be a mapping")
+            top[k] = _coerce(_SECTIONS[k], v, f"{where}.{k}")
+        else:
+            top[k] = v
+    cfg = _coerce(ModelConfig, top, where)
+    validate_config(cfg)
+    return cfg
+
+
+def validate_config(cfg: ModelConfig) -> None:
+    """Check the cross-field facts the model relies on; raise ModelConfigError naming the field."""
+    if cfg.compressor.variant not in COMPRESSOR_VARIANTS:
+        raise ModelConfigError(
+            f"compressor.variant={cfg.compressor.variant!r}; expected one of {sorted(COMPRESSOR_VARIANTS)}"
+        )
+    if cfg.tactile_mode not in ("compressed", "uncompressed"):
+        raise ModelConfigError(f"tactile_mode={cfg.tactile_mode!r}; expected 'compressed' or 'uncompressed'")
+    if cfg.dit.tactile_future_input not in ("noise", "observed"):
+        raise ModelConfigError(
+            f"dit.tactile_future_input={cfg.dit.tactile_future_input!r}; expected 'noise' or 'observed'"
+        )
+    h, w = cfg.image_hw
+    s = cfg.spatial_compression
+    if h % s or w % s:
+        raise ModelConfigError(f"image {h}x{w} is not divisible by the VAE spatial compression {s}")
+    if (cfg.video_chunk_frames - 1) % cfg.temporal_compression:
+        raise ModelConfigError(
+            f"video_chunk_frames={cfg.video_chunk_frames} must be 1 + k*{cfg.temporal_compression} for the causal VAE"
+        )
+    if cfg.latent_channels % cfg.compressor.heads or cfg.latent_channels % cfg.compressor.st_heads:
+        raise ModelConfigError("latent_channels must be divisible by compressor.heads and compressor.st_heads")
+    if len(cfg.vae.layers_per_block) != len(cfg.vae.block_out_channels) + 1:
+        raise ModelConfigError("vae.layers_per_block needs one entry per block plus one for the mid block")
+    if cfg.action.head_dim % 2:
+        raise ModelConfigError("action.head_dim must be even (rotary positions)")
+    if cfg.inference.num_steps < 1:
+        raise ModelConfigError("inference.num_steps must be >= 1")
+    if cfg.num_visual_views < 1:
+        raise ModelConfigError("num_visual_views must be >= 1")
+
+
+def load_model_config(name_or_path: str | Path) -> ModelConfig:
+    """Load a model config: a name -> params/model_<name>.yaml, or a path to a YAML file."""
+    p = Path(name_or_path)
+    if p.suffix not in (".yaml", ".yml"):
+        p = params_dir() / f"model_{name_or_path}.yaml"
+    if not p.is_file():
+        known = sorted(q.stem.removeprefix("model_") for q in params_dir().glob("model_*.yaml"))
+        raise ModelConfigError(f"model config {str(name_or_path)!r}: no file {p}; known names: {known}")
+    with open(p, encoding="utf-8") as fh:
+        data = yaml.safe_load(fh)
+    return config_from_dict(data, where=str(p))

@@ -1,0 +1,99 @@
+"""Frozen LTX-Video VAE encoder (diffusers) and the 1x1 gray->RGB tactile adapter (paper Eq. 1)."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import torch
+from diffusers import AutoencoderKLLTXVideo
+from safetensors.torch import load_file
+from torch import nn
+
+from dextacwam_ros.model.config import ModelConfig
+from dextacwam_ros.model.errors import CheckpointError, ModelConfigError
+
+log = logging.getLogger(__name__)
+
+
+def vae_kwargs(cfg: ModelConfig) -> dict[str, object]:
+    """AutoencoderKLLTXVideo constructor arguments for this config (decoder mirrors the encoder)."""
+    v = cfg.vae
+    return {
+        "in_channels": 3,
+        "out_channels": 3,
+        "latent_channels": cfg.latent_channels,
+        "block_out_channels": tuple(v.block_out_channels),
+        "decoder_block_out_channels": tuple(v.block_out_channels),
+        "layers_per_block": tuple(v.layers_per_block),
+        "decoder_layers_per_block": tuple(v.layers_per_block),
+        "spatio_temporal_scaling": tuple(v.spatio_temporal_scaling),
+        "decoder_spatio_temporal_scaling": tuple(v.spatio_temporal_scaling),
+        "decoder_inject_noise": (False,) * (len(v.block_out_channels) + 1),
+        "patch_size": v.patch_size,
+        "patch_size_t": v.patch_size_t,
+        "scaling_factor": v.scaling_factor,
+    }
+
+
+def build_vae(cfg: ModelConfig) -> tuple[AutoencoderKLLTXVideo, str]:
+    """Build the VAE from config (seeded) or load it from cfg.vae.path; return it frozen + a source note."""
+    path = cfg.vae.path
+    if path is None:
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(cfg.vae.seed)
+            vae = AutoencoderKLLTXVideo(**vae_kwargs(cfg))
+        source = f"built from config (seed {cfg.vae.seed}, block_out_channels {list(cfg.vae.block_out_channels)})"
+    else:
+        p = Path(path).expanduser()
+        if p.is_dir():
+            vae = AutoencoderKLLTXVideo.from_pretrained(str(p), use_safetensors=True, local_files_only=True)
+            source = f"loaded from local diffusers dir {p}"
+        elif p.is_file() and p.suffix == ".safetensors":
+            vae = AutoencoderKLLTXVideo(**vae_kwargs(cfg))
+            sd = load_file(str(p))
+            res = vae.load_state_dict(sd, strict=False)
+            if res.missing_keys or res.unexpected_keys:
+                raise CheckpointError(
+                    f"VAE weights {p}: missing {res.missing_keys[:10]} unexpected {res.unexpected_keys[:10]}"
+                )
+            source = f"loaded from safetensors {p}"
+        else:
+            raise ModelConfigError(f"vae.path={path!r}: expected a local diffusers dir or a .safetensors file")
+        if vae.config.latent_channels != cfg.latent_channels:
+            raise ModelConfigError(
+                f"vae.path={path!r} has latent_channels={vae.config.latent_channels}, config expects {cfg.latent_channels}"
+            )
+    log.info("LTX VAE %s", source)
+    vae.requires_grad_(False)
+    vae.eval()
+    return vae, source
+
+
+def encode_mode(vae: AutoencoderKLLTXVideo, video: torch.Tensor) -> torch.Tensor:
+    """[N, 3, T, H, W] in [-1, 1] -> normalised latent distribution mode [N, C, 1 + (T-1)//8, h, w]."""
+    moments = vae.encoder(video)  # [N, 2C, T', h, w]: mean | logvar (diffusers DiagonalGaussianDistribution)
+    c = vae.config.latent_channels
+    mean = moments[:, :c]
+    # Same latent normalisation the LTX pipeline applies before the transformer.
+    lm = vae.latents_mean.view(1, -1, 1, 1, 1).to(mean)
+    ls = vae.latents_std.view(1, -1, 1, 1, 1).to(mean)
+    return (mean - lm) * vae.config.scaling_factor / ls
+
+
+class GrayToRGB(nn.Module):
+    """1x1 conv gray -> pseudo-RGB, initialised to an exact 3x channel repeat (paper Eq. 1)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.proj = nn.Conv2d(1, 3, kernel_size=1, bias=True)
+        self.reset_to_replicate()
+
+    def reset_to_replicate(self) -> None:
+        with torch.no_grad():
+            self.proj.weight.fill_(1.0)
+            self.proj.bias.zero_()
+
+    def forward(self, gray: torch.Tensor) -> torch.Tensor:
+        """[N, 1, H, W] -> [N, 3, H, W]."""
+        return self.proj(gray)
