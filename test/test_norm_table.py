@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from dextacwam_ros.core.norm_table import NormTableError, denormalize, load_norm_table, normalize
+from dextacwam_ros.core.norm_table import NormTableError, load_norm_table
 from dextacwam_ros.layout import load_layout, params_dir
 
 
@@ -11,8 +11,11 @@ def test_default_table_covers_the_layout_and_roundtrips():
     assert t.state_q01.shape == (90,) and t.action_q01.shape == (226,)
     s = lay.action.slice("state")
     assert np.array_equal(t.action_q01[s], t.state_q01)
+    from dextacwam_ros.model import NormStats
+
+    stats = NormStats(t.state_q01, t.state_q99, t.action_q01, t.action_q99)  # accepted: q99 >= q01 everywhere
     x = np.random.default_rng(0).uniform(t.action_q01, t.action_q99)
-    assert np.allclose(denormalize(normalize(x, t.action_q01, t.action_q99), t.action_q01, t.action_q99), x)
+    assert np.allclose(stats.denormalize_action(stats.normalize_action(x)), x, atol=1e-5)
     # the identity relative pose sits inside the rel-pose range
     rel = t.action_q01[lay.action.slice("left_rel_pose")], t.action_q99[lay.action.slice("left_rel_pose")]
     ident = np.array([0, 0, 0, 1, 0, 0, 0, 1, 0])

@@ -1,4 +1,7 @@
-"""Normalisation statistics from a per-block YAML table (params/norm_stats_default.yaml)."""
+"""Normalisation statistics from a per-block YAML table (params/norm_stats_default.yaml).
+
+The arrays feed `dextacwam_ros.model.NormStats`, which does the (de)normalisation maths.
+"""
 
 from __future__ import annotations
 
@@ -61,11 +64,3 @@ def load_norm_table(path: str | Path, layout: Layout) -> NormArrays:
     if float(hp["std"]) <= 0:
         raise NormTableError("hand_pose.std must be > 0")
     return NormArrays(sq01, sq99, aq01, aq99, float(hp["mean"]), float(hp["std"]))
-
-
-def normalize(x: Array, q01: Array, q99: Array) -> Array:
-    return (np.asarray(x, dtype=np.float64) - q01) / (q99 - q01 + 1e-6) * 2.0 - 1.0
-
-
-def denormalize(a: Array, q01: Array, q99: Array) -> Array:
-    return (np.asarray(a, dtype=np.float64) + 1.0) / 2.0 * (q99 - q01 + 1e-6) + q01

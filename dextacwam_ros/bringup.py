@@ -1,0 +1,274 @@
+"""Bring-up: start every node of the stack as its own process, optionally replay a bag through it.
+
+    dextacwam-stack --bag bags/demo --record out/demo_commands --report out/report.json
+
+Starts the processes of the node table (dextacwam_ros/stack.py) with one params file, waits until
+the inference node reports ready (model built/loaded and warmed up), then starts the bag replay.
+Ctrl-C / SIGTERM (or the end of the replay) stops every process: SIGINT to each, then SIGKILL
+for any still alive after the grace period; children run in their own sessions so none is
+orphaned. The DDS settings the stack needs are set here (ros_env.configure_ros_env), not in the
+user's shell.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from dextacwam_ros import stack
+from dextacwam_ros.layout import params_dir
+from dextacwam_ros.ros_env import configure_ros_env
+
+
+@dataclass
+class Child:
+    name: str
+    proc: subprocess.Popen[bytes]
+    log_path: Path
+    started_s: float = field(default_factory=time.monotonic)
+
+
+class Bringup:
+    def __init__(self, params_file: Path, log_dir: Path, overrides: dict[str, list[str]] | None = None,
+                 domain_id: int | None = None) -> None:
+        self.params_file = params_file
+        self.log_dir = log_dir
+        self.overrides = overrides or {}
+        self.children: list[Child] = []
+        self.env = dict(os.environ)
+        configure_ros_env(self.env, domain_id=domain_id)
+        self.env["PYTHONUNBUFFERED"] = "1"
+        log_dir.mkdir(parents=True, exist_ok=True)
+
+    def command(self, spec: stack.NodeSpec, extra: list[str] | None = None) -> list[str]:
+        args = [sys.executable, "-m", spec.module, "--ros-args", "--params-file", str(self.params_file)]
+        for kv in self.overrides.get(spec.name, []) + list(extra or []):
+            args += ["-p", kv]
+        return args
+
+    def start(self, name: str, extra: list[str] | None = None) -> Child:
+        spec = stack.node(name)
+        env = dict(self.env)
+        threads = str(spec.torch_threads)
+        env.update(OMP_NUM_THREADS=threads, MKL_NUM_THREADS=threads, DEXTACWAM_TORCH_THREADS=threads)
+        log_path = self.log_dir / f"{name}.log"
+        fh = open(log_path, "wb")  # noqa: SIM115 - owned by the child for its lifetime
+        proc = subprocess.Popen(self.command(spec, extra), stdout=fh, stderr=subprocess.STDOUT, env=env,
+                                start_new_session=True)
+        fh.close()
+        child = Child(name, proc, log_path)
+        self.children.append(child)
+        return child
+
+    def dead(self) -> list[Child]:
+        return [c for c in self.children if c.proc.poll() is not None]
+
+    def stop(self, grace_s: float = 5.0, names: list[str] | None = None) -> dict[str, int | None]:
+        """SIGINT every (named) child, wait up to grace_s in total, SIGKILL what is left."""
+        targets = [c for c in self.children if names is None or c.name in names]
+        for c in targets:
+            if c.proc.poll() is None:
+                try:
+                    os.killpg(c.proc.pid, signal.SIGINT)
+                except ProcessLookupError:
+                    pass
+        deadline = time.monotonic() + grace_s
+        codes: dict[str, int | None] = {}
+        for c in targets:
+            try:
+                codes[c.name] = c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                try:
+                    os.killpg(c.proc.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+                c.proc.wait(timeout=5.0)
+                codes[c.name] = None  # needed SIGKILL
+        for c in targets:  # reap any grandchildren left in the session
+            try:
+                os.killpg(c.proc.pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+        self.children = [c for c in self.children if c not in targets]
+        return codes
+
+    def tail(self, name: str, lines: int = 30) -> str:
+        for c in self.children:
+            if c.name == name:
+                return "\n".join(c.log_path.read_text(errors="replace").splitlines()[-lines:])
+        path = self.log_dir / f"{name}.log"
+        return "\n".join(path.read_text(errors="replace").splitlines()[-lines:]) if path.exists() else ""
+
+
+class ReadyWatcher:
+    """Watches /diagnostics (from this process) for the inference node reporting ready."""
+
+    def __init__(self, env: dict[str, str]) -> None:
+        os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE",
+                                               "FASTDDS_BUILTIN_TRANSPORTS", "AMENT_PREFIX_PATH") if k in env})
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.signals import SignalHandlerOptions
+
+        self._rclpy = rclpy
+        self.context = rclpy.context.Context()
+        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node("dextacwam_bringup", context=self.context)
+        self.ready = threading.Event()
+        self.last_status: dict[str, str] = {}
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 20)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self._spin, daemon=False)
+        self.thread.start()
+
+    def _spin(self) -> None:
+        try:
+            self.executor.spin()
+        except Exception:  # noqa: BLE001 - context shut down
+            pass
+
+    def _on_diag(self, msg: object) -> None:
+        for st in msg.status:  # type: ignore[attr-defined]
+            self.last_status[st.name] = f"{int.from_bytes(st.level, 'little') if isinstance(st.level, bytes) else st.level}:{st.message}"
+            if st.name == "dextacwam/inference_node/model" and st.message.startswith("ready"):
+                self.ready.set()
+
+    def close(self) -> None:
+        self.executor.shutdown(timeout_sec=1.0)
+        self.thread.join(timeout=2.0)
+        self.node.destroy_node()
+        self._rclpy.try_shutdown(context=self.context)
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(prog="dextacwam-stack", description="Start the dextacwam_ros stack (one process per node).")
+    ap.add_argument("--params", type=Path, default=params_dir() / "stack.yaml", help="ROS 2 params file for every node")
+    ap.add_argument("--bag", type=Path, help="bag to replay through the stack (default: none, live topics)")
+    ap.add_argument("--rate", type=float, default=1.0, help="bag replay rate factor")
+    ap.add_argument("--loop", action="store_true", help="loop the bag")
+    ap.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds of replay (0: end of bag)")
+    ap.add_argument("--record", type=Path, help="write the executed commands and chunks to this rosbag2 (MCAP) directory")
+    ap.add_argument("--report", type=Path, help="write the latency report (JSON) here")
+    ap.add_argument("--log-dir", type=Path, default=Path("out/logs"), help="per-node log files")
+    ap.add_argument("--checkpoint", default="", help="model checkpoint (safetensors); default: seeded model from config")
+    ap.add_argument("--model-config", default="", help="model config name or YAML (default from the params file)")
+    ap.add_argument("--synchronous", action="store_true",
+                    help="baseline: infer, then play the whole chunk (the authors' client), for comparison")
+    ap.add_argument("--ready-timeout", type=float, default=180.0, help="seconds to wait for the inference node")
+    ap.add_argument("--no-monitor", action="store_true", help="do not start the monitor node")
+    ap.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID for every process")
+    ap.add_argument("-p", "--param", action="append", default=[], metavar="NODE:NAME:=VALUE",
+                    help="extra parameter for one node, e.g. executor_node:blend_steps:=8")
+    return ap.parse_args(argv)
+
+
+def run(a: argparse.Namespace) -> int:
+    overrides: dict[str, list[str]] = {}
+    for item in a.param:
+        node_name, _, kv = item.partition(":")
+        overrides.setdefault(node_name, []).append(kv)
+    if a.checkpoint:
+        overrides.setdefault("inference_node", []).append(f"checkpoint:={a.checkpoint}")
+        overrides.setdefault("compressor_node", []).append(f"checkpoint:={a.checkpoint}")
+    if a.model_config:
+        overrides.setdefault("inference_node", []).append(f"model_config:={a.model_config}")
+        overrides.setdefault("compressor_node", []).append(f"model_config:={a.model_config}")
+    if a.synchronous:
+        overrides.setdefault("inference_node", []).append("mode:=synchronous")
+    if not a.no_monitor:
+        mon = overrides.setdefault("monitor_node", [])
+        if a.record:
+            mon.append(f"record_bag:={a.record.resolve()}")
+        if a.report:
+            mon.append(f"report_file:={a.report.resolve()}")
+    b = Bringup(a.params, a.log_dir, overrides, domain_id=a.domain_id)
+    stop = threading.Event()
+
+    def _on_signal(signum: int, _frame: object) -> None:
+        print(f"[bringup] signal {signum}: stopping the stack", flush=True)
+        stop.set()
+
+    signal.signal(signal.SIGINT, _on_signal)
+    signal.signal(signal.SIGTERM, _on_signal)
+    watcher = ReadyWatcher(b.env)
+    rc = 0
+    try:
+        names = [s.name for s in stack.core_nodes()] + ([] if a.no_monitor else ["monitor_node"])
+        for name in names:
+            b.start(name)
+        print(f"[bringup] started {names} (logs in {a.log_dir})", flush=True)
+        t0 = time.monotonic()
+        while not watcher.ready.is_set() and not stop.is_set():
+            if b.dead():
+                for c in b.dead():
+                    print(f"[bringup] {c.name} exited with {c.proc.returncode} during start-up:\n{b.tail(c.name)}", flush=True)
+                return 1
+            if time.monotonic() - t0 > a.ready_timeout:
+                print(f"[bringup] inference node not ready after {a.ready_timeout:.0f} s:\n{b.tail('inference_node')}", flush=True)
+                return 1
+            watcher.ready.wait(0.2)
+        if stop.is_set():
+            return 0
+        print(f"[bringup] inference node ready after {time.monotonic() - t0:.1f} s", flush=True)
+        replay = None
+        if a.bag:
+            extra = [f"bag:={a.bag.resolve()}", f"rate:={a.rate}", f"loop:={'true' if a.loop else 'false'}"]
+            replay = b.start("bag_replay", extra)
+            print(f"[bringup] replaying {a.bag} at {a.rate}x", flush=True)
+        t_replay = time.monotonic()
+        while not stop.is_set():
+            if replay is not None and replay.proc.poll() is not None:
+                print(f"[bringup] replay finished (exit {replay.proc.returncode})", flush=True)
+                time.sleep(0.5)  # let the last chunk and commands drain
+                break
+            if a.duration and time.monotonic() - t_replay >= a.duration:
+                break
+            dead = [c for c in b.dead() if c.name != "bag_replay"]
+            if dead:
+                for c in dead:
+                    print(f"[bringup] {c.name} died (exit {c.proc.returncode}):\n{b.tail(c.name)}", flush=True)
+                rc = 1
+                break
+            stop.wait(0.2)
+    finally:
+        t_stop = time.monotonic()
+        codes = b.stop(grace_s=5.0)
+        watcher.close()
+        unclean = {n: c for n, c in codes.items() if c not in (0, -signal.SIGINT)}
+        print(f"[bringup] stopped {len(codes)} processes in {time.monotonic() - t_stop:.2f} s"
+              + (f"; unclean exits: {unclean}" if unclean else ""), flush=True)
+        if unclean and rc == 0:
+            rc = 1
+    if a.report and a.report.exists():
+        print_report(json.loads(a.report.read_text()))
+    return rc
+
+
+def print_report(report: dict) -> None:
+    """Human-readable summary of the monitor's JSON report."""
+    print("\n=== dextacwam_ros latency report ===")
+    for section, values in report.items():
+        if isinstance(values, dict):
+            print(f"[{section}]")
+            for k, v in values.items():
+                print(f"  {k:42s} {v}")
+        else:
+            print(f"{section:44s} {values}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run(parse_args(argv))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,231 @@
+"""compressor_node: per-hand 5-finger tactile stacks -> one compressed hand latent window.
+
+gray->RGB adapter + frozen LTX VAE per finger, then the finger- and pose-aware compressor. The
+memory slots follow the deployment memory rule (core.memory.MemoryWindow, the same rule the
+inference node applies to the cameras) and keep their per-finger VAE encodings, so a memory
+frame is encoded once, not at every update. Publishes `/dextacwam/tactile_latent/{hand}`
+(sensor_msgs/Image, 32FC{C}, height T_lat*h) with the tactile stamp, and the compute time of each
+latent on `.../timing`.
+
+Modes: `on_request` (default; compress the newest stacks when the inference node asks — the CPU
+is not spent on latents nobody uses) or `continuous` (every new stack, up to max_rate_hz).
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from typing import Any
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from sensor_msgs.msg import Image, JointState
+from std_msgs.msg import Header
+
+import msg_adapters as ma
+from dextacwam_ros.core.memory import MemoryWindow
+from dextacwam_ros.core.norm_table import load_norm_table
+from dextacwam_ros.core.observation import TimedBuffer
+from dextacwam_ros.core.stamp_order import StampOrder
+from dextacwam_ros.layout import params_dir
+from dextacwam_ros.nodes.common import SENSOR_QOS, StackNode, stamp_ns
+from dextacwam_ros.nodes.runner import run_node
+
+
+class CompressorNode(StackNode):
+    def __init__(self) -> None:
+        super().__init__("compressor_node")
+        lay = self.layout
+        p = self.declare
+        self.model_config = p("model_config", "tiny", "model config name or YAML path")
+        self.checkpoint = p("checkpoint", "", "safetensors checkpoint; empty: seeded model from config")
+        self.model_seed = p("model_seed", 0, "seed for building the model from config")
+        self.device = p("device", "cpu", "torch device")
+        self.norm_stats = p("norm_stats", "", "normalisation table (hand pose z-score) when the checkpoint has none")
+        self.mode = p("mode", "on_request", "'on_request' (when the inference node asks) or 'continuous'")
+        self.max_rate_hz = p("max_rate_hz", 10.0, "continuous mode: at most this many updates per second")
+        self.max_age_s = p("max_age_s", 0.3, "a tactile stack older than this is not compressed (STALE)")
+        self.joint_tol_s = p("joint_tol_s", 0.05, "max |joint_state - tactile| stamp difference for the hand pose")
+        if self.mode not in ("on_request", "continuous"):
+            raise ValueError(f"compressor_node: mode must be 'on_request' or 'continuous', got {self.mode!r}")
+        self.hands = list(lay.hands)
+        self._lock = threading.Lock()
+        self._latest: dict[str, tuple[int, np.ndarray] | None] = {h: None for h in self.hands}
+        self._done_stamp: dict[str, int] = {h: -1 for h in self.hands}
+        self.order = {h: StampOrder() for h in self.hands}
+        self.joints = TimedBuffer[np.ndarray](60)
+        self.joint_order = StampOrder()
+        self.memory = {h: MemoryWindow(slots=4, commit_period_ns=lay.chunk_len * lay.period_ns) for h in self.hands}
+        self._requested = threading.Event()
+        self._stop = threading.Event()
+        self.ready = False
+        self.pubs = {h: self.create_publisher(Image, lay.topic("tactile_latent", hand=h), SENSOR_QOS) for h in self.hands}
+        self.pub_timing = {h: self.create_publisher(DiagnosticArray, lay.topic("tactile_latent_timing", hand=h), 10) for h in self.hands}
+        for h in self.hands:
+            self.create_subscription(Image, lay.topic("tactile", hand=h), lambda m, h=h: self._on_stack(h, m), SENSOR_QOS)
+        self.create_subscription(JointState, lay.topic("joint_states"), self._on_joints, SENSOR_QOS)
+        self.create_subscription(Header, lay.topic("tactile_latent_request"), self._on_request, 10)
+        self.set_health("model", ma.WARN, "loading")
+        self._worker = threading.Thread(target=self._work, name="compressor", daemon=False)
+        self._worker.start()
+
+    def _load(self) -> None:
+        import torch
+
+        from dextacwam_ros.model import build_model, load_checkpoint, load_model_config
+
+        threads = int(os.environ.get("DEXTACWAM_TORCH_THREADS", "0"))
+        if threads > 0:
+            torch.set_num_threads(threads)
+        stats = None
+        if self.checkpoint:
+            model, stats, info = load_checkpoint(self.checkpoint, strict=True)
+            src = f"checkpoint {self.checkpoint} ({info})"
+        else:
+            model = build_model(load_model_config(self.model_config), seed=int(self.model_seed))
+            src = f"seeded model from config '{self.model_config}' (no checkpoint)"
+        self.model = model.to(self.device)
+        self.t_lat = int(model.cfg.t_lat)
+        table = load_norm_table(self.norm_stats or params_dir() / "norm_stats_default.yaml", self.layout)
+        if stats is not None and getattr(stats, "hand_pose_mean", None) is not None:
+            self.pose_mean, self.pose_std = float(stats.hand_pose_mean), float(stats.hand_pose_std)
+        else:
+            self.pose_mean, self.pose_std = table.hand_pose_mean, table.hand_pose_std
+        self.source = src
+        # warm up once (first calls allocate)
+        h, w = self.layout.image_hw
+        zeros = np.zeros((len(self.layout.fingers), h, w), dtype=np.uint8)
+        self._compress_hand(0, zeros, np.zeros(len(self.layout.joints[f"{self.hands[0]}_hand"])), None)
+
+    # -- subscriptions --------------------------------------------------------------------------
+    def _on_stack(self, hand: str, msg: Image) -> None:
+        t = stamp_ns(msg.header.stamp)
+        v = self.order[hand].check(t)
+        if v == "restart":
+            self.latency.count(f"{hand}.source_restarts")
+            with self._lock:
+                self.memory[hand].reset()
+        elif v != "ok":
+            self.latency.count(f"{hand}.rejected_{v}")
+            return
+        try:
+            stack = ma.image_to_fingers(msg)
+            if stack.shape != (len(self.layout.fingers), *self.layout.image_hw):
+                raise ma.ImageFormatError(f"tactile/{hand}: expected [5, {self.layout.image_hw}], got {stack.shape}")
+        except ma.ImageFormatError as exc:
+            self.latency.count(f"{hand}.rejected_bad_image")
+            self.set_health(f"input/{hand}", ma.ERROR, str(exc))
+            return
+        with self._lock:
+            if self._latest[hand] is not None and self._latest[hand][0] > self._done_stamp[hand]:
+                self.latency.count(f"{hand}.superseded")  # never compressed: a newer stack arrived first
+            self._latest[hand] = (t, stack)
+        if self.mode == "continuous":
+            self._requested.set()
+
+    def _on_joints(self, msg: JointState) -> None:
+        names = self.layout.hand_joint_names
+        try:
+            q = ma.joint_state_to_vector(msg, names)
+        except ma.MsgAdapterError as exc:
+            self.latency.count("joint_states.rejected")
+            self.set_health("input/joint_states", ma.ERROR, str(exc))
+            return
+        t = stamp_ns(msg.header.stamp)
+        with self._lock:
+            v = self.joint_order.check(t)
+            if v == "restart":
+                self.joints.clear()
+            if v in ("ok", "restart"):
+                self.joints.add(t, q)
+
+    def _on_request(self, _msg: Header) -> None:
+        self.latency.count("requests")
+        self._requested.set()
+
+    # -- work -----------------------------------------------------------------------------------
+    def _work(self) -> None:
+        try:
+            self._load()
+        except Exception as exc:  # noqa: BLE001 - reported; the node stays up and says why
+            self.set_health("model", ma.ERROR, f"failed to load: {exc}")
+            self.get_logger().error(f"model load failed: {exc!r}")
+            return
+        self.ready = True
+        self.set_health("model", ma.OK, f"ready: {self.source}")
+        min_period = 1.0 / max(1e-3, float(self.max_rate_hz))
+        while not self._stop.is_set():
+            if not self._requested.wait(0.1):
+                continue
+            self._requested.clear()
+            t0 = time.perf_counter()
+            self._update_all()
+            if self.mode == "continuous":
+                time.sleep(max(0.0, min_period - (time.perf_counter() - t0)))
+
+    def _update_all(self) -> None:
+        now = self.now_ns()
+        n_h = len(self.layout.joints[f"{self.hands[0]}_hand"])
+        for i, hand in enumerate(self.hands):
+            with self._lock:
+                latest = self._latest[hand]
+                jt = self.joints.nearest(latest[0]) if latest is not None else None
+            if latest is None:
+                self.set_health(hand, ma.STALE, "no tactile stack received")
+                continue
+            t, stack = latest
+            age = now - t
+            if age > self.max_age_s * 1e9:
+                self.latency.count(f"{hand}.stale")
+                self.set_health(hand, ma.STALE, f"newest tactile stack is {age / 1e6:.0f} ms old")
+                continue
+            if jt is None or abs(jt[0] - t) > self.joint_tol_s * 1e9:
+                self.latency.count(f"{hand}.no_hand_pose")
+                self.set_health(hand, ma.STALE, "no joint state near the tactile stamp (hand pose unknown)")
+                continue
+            sl = slice(i * n_h, (i + 1) * n_h)
+            t_c = time.perf_counter()
+            z = self._compress_hand(i, stack, jt[1][sl], t)
+            compute_ms = (time.perf_counter() - t_c) * 1e3
+            self.pubs[hand].publish(ma.latent_to_image(z, t, frame_id=f"tactile_latent_{hand}"))
+            timing = ma.make_status(f"dextacwam/compressor_node/{hand}", ma.OK, "latent timing",
+                                    {"compute_ms": f"{compute_ms:.3f}"})
+            self.pub_timing[hand].publish(ma.make_diagnostic_array([timing], t))
+            with self._lock:
+                self._done_stamp[hand] = t
+            self.latency.record("compress_compute_ms", compute_ms)
+            self.latency.record("tactile_to_latent_ms", (self.now_ns() - t) / 1e6)
+            self.set_health(hand, ma.OK, "compressing")
+
+    def _compress_hand(self, hand_index: int, stack: np.ndarray, q_hand: np.ndarray, t_ns: int | None) -> np.ndarray:
+        import torch
+
+        with torch.inference_mode():
+            frames = torch.from_numpy(np.ascontiguousarray(stack))
+            z_now = self.model.encode_tactile_frames(frames[None])[0]          # [5, C, 1, h, w]
+            if t_ns is None:
+                mem = [z_now] * 4
+            else:
+                mem = self.memory[self.hands[hand_index]].update(t_ns, z_now)
+            future = self.model.encode_tactile_future(frames)                    # [5, C, 2, h, w]
+            fingers = torch.cat(list(mem) + [future], dim=2)                     # [5, C, T_lat, h, w]
+            pose = torch.from_numpy(((q_hand - self.pose_mean) / self.pose_std).astype(np.float32))
+            z = self.model.compress(hand_index, fingers, pose)                   # [C, T_lat, h, w]
+        return z.float().cpu().numpy()
+
+    def extra_latency_values(self) -> dict[str, Any]:
+        return {"ready": self.ready, "mode": self.mode}
+
+    def on_shutdown(self) -> None:
+        self._stop.set()
+        self._requested.set()
+        self._worker.join(timeout=3.0)
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(CompressorNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

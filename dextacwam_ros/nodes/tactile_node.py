@@ -1,0 +1,116 @@
+"""tactile_node: ten fingertip streams -> per hand one synchronised 5-finger stack at 192x256.
+
+Each finger frame is decoded (mono8 Image or CompressedImage, any resolution), resized
+(antialiased) and passed through the finger's health filter (core.tactile_health: blank frames,
+short gaps filled with the last good frame and flagged, long gaps = unavailable, recovery after
+live frames, frozen and silent sensors). A hand stack is published on /dextacwam/tactile/{hand}
+(8UC5) when all five fingers have a new frame within `finger_sync_tol_s` of each other, stamped
+with the newest of the five; a hand whose worst finger is not usable is not published (ERROR on
+/diagnostics), so the inference node stops and the executor holds at the end of its chunk.
+"""
+
+from __future__ import annotations
+
+import threading
+from typing import Any
+
+import numpy as np
+from sensor_msgs.msg import CompressedImage, Image
+
+import msg_adapters as ma
+from dextacwam_ros.core.preprocess import tactile_to_model
+from dextacwam_ros.core.sync import HandAssembler
+from dextacwam_ros.core.tactile_health import FingerHealthParams, HandHealth, HealthState, diagnostic_level
+from dextacwam_ros.nodes.common import SENSOR_QOS, StackNode, stamp_ns
+from dextacwam_ros.nodes.runner import run_node
+
+
+class TactileNode(StackNode):
+    def __init__(self) -> None:
+        super().__init__("tactile_node")
+        lay = self.layout
+        p = self.declare
+        self.transport = p("transport", "raw", "'raw' (mono8 Image) or 'compressed' (CompressedImage)")
+        self.sync_tol_s = p("finger_sync_tol_s", 0.016, "max stamp spread of the five fingers of one published stack")
+        health = FingerHealthParams(
+            max_fill=p("health.max_fill", 5, "blank frames inside a live stream filled with the last good frame"),
+            max_blank_before_first=p("health.max_blank_before_first", 15, "blanks before the first good frame -> unavailable"),
+            recover_frames=p("health.recover_frames", 3, "consecutive live frames needed to recover"),
+            frozen_frames=p("health.frozen_frames", 30, "identical consecutive frames -> FROZEN (0: off)"),
+            stale_timeout_ns=int(p("health.stale_timeout_s", 0.25, "no frame for this long -> STALE") * 1e9),
+        )
+        if self.transport not in ("raw", "compressed"):
+            raise ValueError(f"tactile_node: transport must be 'raw' or 'compressed', got {self.transport!r}")
+        self.hands = list(lay.hands)
+        self.health = {h: HandHealth(lay.fingers, health) for h in self.hands}
+        self.assembler = {h: HandAssembler[Any](lay.fingers, capacity=6) for h in self.hands}
+        self.last_pub_ns: dict[str, int] = {h: -1 for h in self.hands}
+        self._lock = threading.Lock()
+        self.pubs = {h: self.create_publisher(Image, lay.topic("tactile", hand=h), SENSOR_QOS) for h in self.hands}
+        msg_type = Image if self.transport == "raw" else CompressedImage
+        for (h, f), topic in lay.tactile_topics().items():
+            if self.transport == "compressed":
+                topic = f"{topic}/compressed"
+            self.create_subscription(msg_type, topic, lambda m, h=h, f=f: self._on_finger(h, f, m), SENSOR_QOS)
+        self.create_timer(0.25, self._report)
+
+    def _on_finger(self, hand: str, finger: str, msg: Image | CompressedImage) -> None:
+        t = stamp_ns(msg.header.stamp)
+        try:
+            if isinstance(msg, CompressedImage):
+                gray = ma.compressed_to_gray(msg)
+            else:
+                if msg.encoding != "mono8":
+                    raise ma.ImageFormatError(f"tactile/{hand}/{finger}: expected mono8, got {msg.encoding!r}")
+                gray = ma.image_to_array(msg)
+            frame = tactile_to_model(gray, self.layout.image_hw)
+        except (ma.ImageFormatError, ValueError) as exc:
+            self.latency.count(f"{hand}.{finger}.rejected_bad_image")
+            self.set_health(f"{hand}/{finger}", ma.ERROR, f"bad tactile image: {exc}")
+            return
+        with self._lock:
+            use, state = self.health[hand].update(finger, t, frame)
+            if use is None:
+                self.latency.count(f"{hand}.{finger}.unusable_{state.name.lower()}")
+                return
+            if state == HealthState.DEGRADED:
+                self.latency.count(f"{hand}.{finger}.filled")
+            verdict = self.assembler[hand].push(finger, t, use)
+            if verdict == "restart":
+                self.last_pub_ns[hand] = -1
+                self.latency.count(f"{hand}.source_restarts")
+            elif verdict not in ("ok",):
+                self.latency.count(f"{hand}.{finger}.rejected_{verdict}")
+                return
+            got = self.assembler[hand].assemble(t, int(self.sync_tol_s * 1e9))
+            if not got.ok or min(got.stamps_ns) <= self.last_pub_ns[hand]:
+                return  # waiting for the other fingers of this capture
+            now = self.now_ns()
+            if not self.health[hand].usable(now):
+                self.latency.count(f"{hand}.withheld_unusable")
+                return
+            t_pub = max(got.stamps_ns)
+            self.last_pub_ns[hand] = t_pub
+        stack = np.stack(got.frames)
+        self.pubs[hand].publish(ma.fingers_to_image(stack, t_pub))
+        self.latency.record("tactile_to_ingest_ms", (self.now_ns() - t_pub) / 1e6)
+        self.latency.record("finger_skew_ms", got.max_skew_ns / 1e6)
+        self.latency.count(f"{hand}.published")
+
+    def _report(self) -> None:
+        now = self.now_ns()
+        for h in self.hands:
+            with self._lock:
+                state = self.health[h].state(now)
+                detail = self.health[h].detail(now)
+            msg = {HealthState.OK: "all fingers live", HealthState.DEGRADED: "degraded: short gap filled"}.get(
+                state, f"{state.name.lower()} (worst finger {detail.get('worst_finger')}): hand withheld")
+            self.set_health(h, diagnostic_level(state), msg, **detail)
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(TactileNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

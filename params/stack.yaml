@@ -1,0 +1,57 @@
+# ROS 2 parameters of every stack node (bring-up and launch pass this file to each process).
+# Topic names, rates and layouts come from params/layout.yaml; these are the tunables.
+/**:
+  ros__parameters:
+    latency_window: 300          # samples per sliding latency window
+
+camera_node:
+  ros__parameters:
+    transport: compressed        # the demo bag records jpeg CompressedImage; 'raw' for sensor_msgs/Image
+    stale_after_s: 0.5
+
+tactile_node:
+  ros__parameters:
+    transport: compressed
+    finger_sync_tol_s: 0.016
+    health.max_fill: 5
+    health.max_blank_before_first: 15
+    health.recover_frames: 3
+    health.frozen_frames: 30
+    health.stale_timeout_s: 0.25
+
+compressor_node:
+  ros__parameters:
+    model_config: tiny
+    checkpoint: ""
+    mode: on_request
+    max_age_s: 0.3
+
+inference_node:
+  ros__parameters:
+    model_config: tiny
+    checkpoint: ""
+    seed: 42
+    num_steps: 10
+    mode: async
+    sync_tol_s: 0.034
+    max_obs_age_s: 0.5
+    scheduler.margin_steps: 4
+    scheduler.safety_factor: 1.25
+    scheduler.cold_start_latency_s: 1.0
+    scheduler.min_replan_period_s: 0.3
+
+executor_node:
+  ros__parameters:
+    blend_steps: 5
+    max_chunk_age_s: 1.0
+    max_trans_m_per_tick: 0.02
+    max_rot_rad_per_tick: 0.1
+    max_hand_rad_per_tick: 0.15
+    max_rel_trans_m: 0.5
+    error_after_s: 0.2
+    latency_matching: true
+
+monitor_node:
+  ros__parameters:
+    record_bag: ""
+    report_file: ""

@@ -1,0 +1,158 @@
+"""Test harness: run the real stack (one process per node, real DDS) and watch it from the test.
+
+`Probe` is an rclpy node in the test process that records /diagnostics, /dextacwam/latency and
+the command topics; it can also publish (bad) inputs onto the stack's input topics.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from collections import defaultdict
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import msg_adapters as ma
+from dextacwam_ros.bringup import Bringup
+from dextacwam_ros.layout import load_layout, params_dir
+
+ROOT = Path(__file__).resolve().parent.parent
+DEMO_BAG = ROOT / "bags" / "demo"
+
+
+@dataclass
+class DiagEvent:
+    t: float
+    name: str
+    level: int
+    message: str
+    values: dict[str, str] = field(default_factory=dict)
+
+
+class Probe:
+    def __init__(self) -> None:
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import PoseStamped
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.signals import SignalHandlerOptions
+        from sensor_msgs.msg import JointState
+        from trajectory_msgs.msg import MultiDOFJointTrajectory
+
+        from dextacwam_ros.nodes.common import CHUNK_QOS, COMMAND_QOS, DIAG_QOS
+
+        self.rclpy = rclpy
+        self.lay = load_layout()
+        self.ctx = rclpy.context.Context()
+        rclpy.init(context=self.ctx, signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node("test_probe", context=self.ctx)
+        self.lock = threading.Lock()
+        self.diag: list[DiagEvent] = []
+        self.latency: dict[str, dict[str, str]] = {}
+        self.commands: list[tuple[float, np.ndarray]] = []
+        self.targets: dict[str, list[tuple[float, np.ndarray]]] = defaultdict(list)
+        self.chunks: list[float] = []
+        n = self.node
+        n.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, DIAG_QOS)
+        n.create_subscription(DiagnosticArray, self.lay.topic("latency"), self._on_latency, DIAG_QOS)
+        n.create_subscription(JointState, self.lay.topic("hand_joint_command"), self._on_cmd, COMMAND_QOS)
+        for h in self.lay.hands:
+            n.create_subscription(PoseStamped, self.lay.topic("ee_target", hand=h),
+                                  lambda m, h=h: self._on_target(h, m), COMMAND_QOS)
+        n.create_subscription(MultiDOFJointTrajectory, self.lay.topic("chunk_arms"), self._on_chunk, CHUNK_QOS)
+        self.executor = SingleThreadedExecutor(context=self.ctx)
+        self.executor.add_node(n)
+        self.thread = threading.Thread(target=self._spin, daemon=False)
+        self.thread.start()
+
+    def _spin(self) -> None:
+        try:
+            self.executor.spin()
+        except Exception:  # noqa: BLE001 - context shut down at close
+            pass
+
+    def _on_diag(self, msg: Any) -> None:
+        now = time.monotonic()
+        with self.lock:
+            for st in msg.status:
+                self.diag.append(DiagEvent(now, st.name, ma.status_level(st), st.message, ma.status_values(st)))
+
+    def _on_latency(self, msg: Any) -> None:
+        with self.lock:
+            for st in msg.status:
+                self.latency[st.hardware_id or st.name] = ma.status_values(st)
+
+    def _on_cmd(self, msg: Any) -> None:
+        with self.lock:
+            self.commands.append((time.monotonic(), np.asarray(msg.position, dtype=np.float64)))
+
+    def _on_target(self, hand: str, msg: Any) -> None:
+        with self.lock:
+            self.targets[hand].append((time.monotonic(), ma.pose_to_matrix(msg)))
+
+    def _on_chunk(self, _msg: Any) -> None:
+        with self.lock:
+            self.chunks.append(time.monotonic())
+
+    # -- queries -----------------------------------------------------------------------------
+    def wait_for(self, pred: Callable[[], bool], timeout_s: float, what: str) -> float:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < timeout_s:
+            with self.lock:
+                if pred():
+                    return time.monotonic() - t0
+            time.sleep(0.05)
+        raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}; last diagnostics:\n{self.diag_summary()}")
+
+    def diag_since(self, t: float, name_part: str) -> list[DiagEvent]:
+        with self.lock:
+            return [d for d in self.diag if d.t >= t and name_part in d.name]
+
+    def latest_diag(self, name: str) -> DiagEvent | None:
+        with self.lock:
+            for d in reversed(self.diag):
+                if d.name == name:
+                    return d
+        return None
+
+    def diag_summary(self) -> str:
+        last: dict[str, DiagEvent] = {}
+        for d in list(self.diag):
+            last[d.name] = d
+        return "\n".join(f"  {n}: {ma.LEVEL_NAMES[d.level]} {d.message}" for n, d in sorted(last.items()))
+
+    def publisher(self, msg_type: type, topic: str) -> Any:
+        from dextacwam_ros.nodes.common import SENSOR_QOS
+
+        return self.node.create_publisher(msg_type, topic, SENSOR_QOS)
+
+    def now_ns(self) -> int:
+        return int(self.node.get_clock().now().nanoseconds)
+
+    def close(self) -> None:
+        self.executor.shutdown(timeout_sec=1.0)
+        self.thread.join(timeout=2.0)
+        self.node.destroy_node()
+        self.rclpy.try_shutdown(context=self.ctx)
+
+
+def start_stack(tmp: Path, nodes: list[str] | None = None, overrides: dict[str, list[str]] | None = None) -> Bringup:
+    b = Bringup(params_dir() / "stack.yaml", tmp / "logs", overrides or {}, domain_id=int(os.environ["ROS_DOMAIN_ID"]))
+    for name in nodes or ["executor_node", "inference_node", "compressor_node", "tactile_node", "camera_node"]:
+        b.start(name)
+    return b
+
+
+def model_ready(probe: Probe) -> Callable[[], bool]:
+    def pred() -> bool:
+        for d in reversed(probe.diag):
+            if d.name == "dextacwam/inference_node/model":
+                return d.message.startswith("ready")
+        return False
+
+    return pred
