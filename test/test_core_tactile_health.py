@@ -121,3 +121,13 @@ def test_bad_frames_raise_specific_errors() -> None:
         fh.update(0, np.full((4, 4), np.nan))
     with pytest.raises(InputError, match="unknown finger"):
         HandHealth(LAY.fingers).update("toe", 0, BLANK)
+
+
+def test_stale_timeout_uses_the_arrival_clock_when_given() -> None:
+    live = Frames()
+    fh = FingerHealth(FingerHealthParams(stale_timeout_ns=200_000_000))
+    bag_t = 1_600_000_000 * 10**9  # recorded stamps, far from the node clock
+    for i in range(3):
+        fh.update(bag_t + i * P, live(), rx_ns=5 * 10**9 + i * P)
+    assert fh.state_at(5 * 10**9 + 3 * P) == HealthState.OK
+    assert fh.state_at(5 * 10**9 + 2 * P + 250_000_000) == HealthState.STALE

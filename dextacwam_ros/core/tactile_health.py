@@ -84,6 +84,7 @@ class FingerHealth:
         self._prev_live: NDArray[Any] | None = None
         self._last_good: NDArray[Any] | None = None
         self._last_msg_ns: int | None = None
+        self._last_rx_ns: int | None = None
 
     @property
     def blank_run(self) -> int:
@@ -93,8 +94,12 @@ class FingerHealth:
     def last_msg_ns(self) -> int | None:
         return self._last_msg_ns
 
-    def update(self, t_ns: int, frame: NDArray[Any]) -> tuple[NDArray[Any] | None, HealthState]:
-        """Feed one frame; return (frame to use or None, state). A blank frame is all zeros."""
+    def update(self, t_ns: int, frame: NDArray[Any], rx_ns: int | None = None) -> tuple[NDArray[Any] | None, HealthState]:
+        """Feed one frame stamped t_ns; return (frame to use or None, state). A blank frame is all zeros.
+
+        rx_ns: arrival time on the clock later passed to state_at (defaults to t_ns); give it when
+        message stamps and the node clock can differ (bag stamps replayed on wall time).
+        """
         a = np.asarray(frame)
         if a.ndim not in (2, 3) or a.size == 0:
             raise InputError(f"tactile frame: expected a non-empty HxW (or HxWx1) image, got shape {a.shape}")
@@ -110,6 +115,7 @@ class FingerHealth:
             self._state = HealthState.STALE  # resuming after silence: recover like an outage
             self._live_run = 0
         self._last_msg_ns = t_ns if self._last_msg_ns is None else max(self._last_msg_ns, t_ns)
+        self._last_rx_ns = t_ns if rx_ns is None else int(rx_ns)
         self.counts["frames"] += 1
 
         if not a.any():
@@ -157,7 +163,7 @@ class FingerHealth:
         now_ns = int(now_ns)
         if self._first_query_ns is None:
             self._first_query_ns = now_ns
-        last = self._last_msg_ns if self._last_msg_ns is not None else self._first_query_ns
+        last = self._last_rx_ns if self._last_rx_ns is not None else self._first_query_ns
         if now_ns - last > self.params.stale_timeout_ns:
             return max(HealthState.STALE, self._state)
         return self._state
@@ -167,7 +173,7 @@ class FingerHealth:
             "state": self.state_at(now_ns).name,
             "blank_run": str(self._blank_run),
             "identical_run": str(self._identical_run),
-            "age_ms": "none" if self._last_msg_ns is None else f"{(int(now_ns) - self._last_msg_ns) / 1e6:.1f}",
+            "age_ms": "none" if self._last_rx_ns is None else f"{(int(now_ns) - self._last_rx_ns) / 1e6:.1f}",
             **{k: str(v) for k, v in self.counts.items()},
         }
 
@@ -192,12 +198,14 @@ class HandHealth:
             per = {f: params or FingerHealthParams() for f in self.fingers}
         self.finger: dict[str, FingerHealth] = {f: FingerHealth(per[f]) for f in self.fingers}
 
-    def update(self, finger: str, t_ns: int, frame: NDArray[Any]) -> tuple[NDArray[Any] | None, HealthState]:
+    def update(
+        self, finger: str, t_ns: int, frame: NDArray[Any], rx_ns: int | None = None
+    ) -> tuple[NDArray[Any] | None, HealthState]:
         try:
             fh = self.finger[finger]
         except KeyError:
             raise InputError(f"HandHealth.update: unknown finger {finger!r}; expected one of {self.fingers}") from None
-        return fh.update(t_ns, frame)
+        return fh.update(t_ns, frame, rx_ns)
 
     def state(self, now_ns: int) -> HealthState:
         return max(fh.state_at(now_ns) for fh in self.finger.values())
