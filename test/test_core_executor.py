@@ -306,3 +306,13 @@ def test_chunk_from_action_decodes_rel9_in_layout_order() -> None:
     a[3, 100] = math.nan
     with pytest.raises(Exception, match="NON_FINITE"):
         chunk_from_action(a, LAY, 5, 9, 6)
+
+
+def test_snapshot_has_every_counter_and_queue_is_bounded() -> None:
+    ex = ChunkExecutor(LAY, ExecutorParams(max_chunk_age_s=5.0))
+    for i in range(10):
+        assert isinstance(ex.offer(moving_chunk(i * P, i + 1), identity_anchors(), 10 * P), Accepted)
+    snap = ex.snapshot()
+    assert all(f"executor.rejected.{r.value}" in snap for r in RejectReason)
+    assert snap["executor.accepted"] == 10.0 and snap["executor.dropped_unplayed"] == 6.0
+    assert ex.tick(10 * P).chunk_id == 10 and ex.steps_left(10 * P) == L - 1

@@ -183,10 +183,14 @@ class _Blend:
     i: int = 0
 
 
+_MAX_QUEUED = 4
+
+
 def _counter_names() -> list[str]:
     base = ["ticks", "idle_ticks", "ticks_before_first_chunk", "not_ready_ticks", "skipped_steps",
             "skipped_steps_latency", "skipped_steps_late", "repeated_steps", "clamp_pose", "clamp_hand",
-            "clamped_ticks", "blends", "chunk_switches", "accepted", "rejected", "exhausted", "time_resets"]
+            "clamped_ticks", "blends", "chunk_switches", "accepted", "rejected", "exhausted", "time_resets",
+            "dropped_unplayed"]
     return base + [f"rejected.{r.value}" for r in RejectReason]
 
 
@@ -273,6 +277,9 @@ class ChunkExecutor:
             return Rejected(int(chunk.chunk_id), rej.reason_code, rej.detail)
         p = _Playing(chunk, T_abs)
         self._chunks.append(p)
+        if len(self._chunks) > _MAX_QUEUED:  # offers without ticks: keep the newest few
+            self.counters["dropped_unplayed"] += len(self._chunks) - _MAX_QUEUED
+            self._chunks = self._chunks[-_MAX_QUEUED:]
         self._newest_t0_ns = int(chunk.t0_ns)
         self.counters["accepted"] += 1
         return Accepted(int(chunk.chunk_id), p.step(now_ns, self.period_ns))
