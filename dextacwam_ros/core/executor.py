@@ -166,6 +166,7 @@ class _Out:
 class _Playing:
     chunk: Chunk
     T_abs: Array  # [L, n_hands, 4, 4] = T_anchor . T_rel
+    q: Array  # [L, n_hand_joints], a private copy of the chunk's hand targets
     last_step: int | None = None
 
     def step(self, now_ns: int, period_ns: int) -> int:
@@ -173,7 +174,7 @@ class _Playing:
 
     def at(self, k: int) -> _Out:
         k = min(max(k, 0), self.T_abs.shape[0] - 1)
-        return _Out(self.T_abs[k], np.asarray(self.chunk.hand_targets[k], dtype=np.float64))
+        return _Out(self.T_abs[k], self.q[k])
 
 
 @dataclass
@@ -275,7 +276,7 @@ class ChunkExecutor:
             self.counters["rejected"] += 1
             self.counters[f"rejected.{rej.reason_code}"] += 1
             return Rejected(int(chunk.chunk_id), rej.reason_code, rej.detail)
-        p = _Playing(chunk, T_abs)
+        p = _Playing(chunk, T_abs, np.array(chunk.hand_targets, dtype=np.float64))
         self._chunks.append(p)
         if len(self._chunks) > _MAX_QUEUED:  # offers without ticks: keep the newest few
             self.counters["dropped_unplayed"] += len(self._chunks) - _MAX_QUEUED
