@@ -162,7 +162,8 @@ def test_blend_interpolates_from_the_old_chunk_to_the_new_one() -> None:
         ko, kn = k, k - 5
         x_old, x_new = old.rel_T[ko, 0, 0, 3], new.rel_T[kn, 0, 0, 3]
         assert c.T_left[0, 3] == pytest.approx((1 - c.blend_alpha) * x_old + c.blend_alpha * x_new, abs=1e-12)
-        assert c.hand_q[0] == pytest.approx((1 - c.blend_alpha) * old.hand_targets[ko, 0] + c.blend_alpha * new.hand_targets[kn, 0])
+        q_old, q_new = old.hand_targets[ko, 0], new.hand_targets[kn, 0]
+        assert c.hand_q[0] == pytest.approx((1 - c.blend_alpha) * q_old + c.blend_alpha * q_new)
         xs.append(c.T_left[0, 3])
     assert alphas == [0.25, 0.5, 0.75, 1.0, 1.0, 1.0]
     assert all(b > a for a, b in zip(xs, xs[1:]))
