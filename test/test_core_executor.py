@@ -317,3 +317,37 @@ def test_snapshot_has_every_counter_and_queue_is_bounded() -> None:
     assert all(f"executor.rejected.{r.value}" in snap for r in RejectReason)
     assert snap["executor.accepted"] == 10.0 and snap["executor.dropped_unplayed"] == 6.0
     assert ex.tick(10 * P).chunk_id == 10 and ex.steps_left(10 * P) == L - 1
+
+
+def test_no_rollback_at_chunk_switches_when_chunks_agree() -> None:
+    """Chunks cut from one straight-line motion (anchors measured at each t0): the command never moves back."""
+    v_m_s = 0.15
+    ex = ChunkExecutor(LAY, ExecutorParams())
+
+    def x_at(t_ns: int) -> float:
+        return v_m_s * t_ns / 1e9
+
+    def chunk_at(t0: int, cid: int) -> tuple[Chunk, dict[str, np.ndarray]]:
+        anchors = {h: se3.make_pose(np.eye(3), np.array([x_at(t0), 0.0, 0.0])) for h in HANDS}
+        rel = np.zeros((L, len(HANDS), 4, 4))
+        rel[:] = np.eye(4)
+        rel[:, :, 0, 3] = (v_m_s * np.arange(L) * P / 1e9)[:, None]
+        return Chunk(t0, rel, np.zeros((L, NQ)), cid, t0), anchors
+
+    xs, errs = [], []
+    cid = 0
+    for tick in range(300):
+        now = tick * P
+        if tick % 15 == 0:  # a chunk every 0.5 s, observed off the tick grid, landing ~0.3 s later
+            cid += 1
+            t0 = now - 9 * P - P // 3
+            if t0 >= 0:
+                ch, anchors = chunk_at(t0, cid)
+                assert isinstance(ex.offer(ch, anchors, now), Accepted)
+        cmd = ex.tick(now)
+        if cmd.status in (ExecStatus.PLAYING, ExecStatus.BLENDING):
+            xs.append(cmd.T_left[0, 3])
+            errs.append(abs(cmd.T_left[0, 3] - x_at(now)))
+    assert len(xs) > 250 and ex.counters["blends"] >= 18
+    assert all(b >= a for a, b in zip(xs, xs[1:]))
+    assert max(errs) <= v_m_s * P / 1e9 / 2 + 1e-9  # within half a step of "now"
