@@ -172,3 +172,29 @@ def test_norm_stats_maths_and_validation(tmp_path):
         stats.denormalize_action(np.zeros((54, 3)))
     with pytest.raises(NormStatsError, match="do not match the model"):
         save_checkpoint(tmp_path / "x.safetensors", build_model(cfg), NormStats.identity(45, 68))
+
+
+def test_vae_and_transformer_load_from_local_upstream_weights(micro, tmp_path):
+    cfg, m = micro
+    m.vae.save_pretrained(str(tmp_path / "vae_dir"), safe_serialization=True)
+    save_file({k: v.contiguous() for k, v in m.vae.state_dict().items()}, str(tmp_path / "vae.safetensors"))
+    save_file(
+        {k: v.contiguous() for k, v in m.world_model.transformer.state_dict().items()}, str(tmp_path / "dit.safetensors")
+    )
+    frames = torch.randint(0, 256, (1, 192, 256, 3), dtype=torch.uint8)
+    ref = m.encode_visual(frames)
+    for vae_path in (tmp_path / "vae_dir", tmp_path / "vae.safetensors"):
+        c = cfg.replace(vae={"path": str(vae_path), "seed": 123}, dit={"path": str(tmp_path / "dit.safetensors")})
+        m2 = build_model(c, seed=99)
+        assert m2.vae_source.startswith("loaded from") and str(vae_path) in m2.vae_source
+        assert m2.world_model.source.startswith("loaded from")
+        assert torch.equal(m2.encode_visual(frames), ref)
+        for k, v in m.world_model.transformer.state_dict().items():
+            assert torch.equal(m2.world_model.transformer.state_dict()[k], v)
+    seeded = build_model(cfg.replace(vae={"seed": 123}), seed=0)
+    assert "built from config (seed 123" in seeded.vae_source
+    assert not torch.equal(seeded.encode_visual(frames), ref)
+    wrong = tmp_path / "wrong.safetensors"
+    save_file({"proj_in.weight": torch.zeros(2, 2)}, str(wrong))
+    with pytest.raises(CheckpointError, match="LTX transformer weights .* missing"):
+        build_model(cfg.replace(dit={"path": str(wrong)}))
