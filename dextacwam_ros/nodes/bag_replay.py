@@ -1,0 +1,159 @@
+"""bag_replay: publish a bag's messages at their recorded relative times (rate, loop, offset, remap, restamp, /clock).
+
+    ros2 run dextacwam_ros bag_replay --ros-args -p bag:=bags/demo -p rate:=1.0
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import threading
+from pathlib import Path
+from typing import Any
+
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+
+from dextacwam_ros.bagio import BagError
+from dextacwam_ros.layout import load_layout
+from dextacwam_ros.nodes.runner import run_node
+from dextacwam_ros.replay import Player, Progress, ReplayConfig, ReplayError, Timeline, parse_remap, qos_for
+from msg_adapters import RclpyFactory, ns_to_time
+
+
+def _qos(topic: str, msgtype: str) -> QoSProfile:
+    spec = qos_for(topic, msgtype)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=spec.depth,
+        reliability=ReliabilityPolicy.RELIABLE if spec.reliability == "reliable" else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if spec.durability == "transient_local" else DurabilityPolicy.VOLATILE,
+    )
+
+
+class BagReplayNode(Node):
+    """Wires a ROS-free Player to one rclpy publisher per replayed topic; ends itself when done."""
+
+    def __init__(self) -> None:
+        super().__init__("bag_replay")
+        p = self._param
+        bag = p("bag", "", "bag directory or .mcap/.db3 file (required)")
+        if not bag:
+            raise SystemExit("bag_replay: parameter 'bag' is required (--ros-args -p bag:=path/to/bag)")
+        cfg = ReplayConfig(
+            rate=float(p("rate", 1.0, "playback speed factor")),
+            loop=bool(p("loop", False, "restart at the end (stamps keep moving forward when restamping)")),
+            start_offset_s=float(p("start_offset_s", 0.0, "skip this many seconds at the bag's start")),
+            topics=tuple(t for t in p("topics", [""], "topics to replay (empty: all)") if t),
+            remap=parse_remap(p("remap", [""], "remap rules '/from:=/to'")),
+            restamp=bool(p("restamp", True, "header.stamp := the replay clock (the original stays in the bag)")),
+            publish_clock=bool(p("publish_clock", False, "publish rosgraph_msgs/Clock on /clock")),
+        )
+        clock_hz = float(p("clock_rate_hz", 100.0, "/clock publish rate"))
+        self.progress_period_s = float(p("progress_period_s", 2.0, "seconds between progress log lines"))
+        self.start_delay_s = float(p("start_delay_s", 1.0, "wait this long for discovery before the first message"))
+        self.report_path = str(p("report_path", "", "write the lateness report as JSON here (optional)"))
+        self.late_threshold_ms = float(p("late_threshold_ms", 5.0, "lateness counted as late in the report"))
+        layout_file = str(p("layout_file", "", "layout YAML (for the recording rate)"))
+        lay = load_layout(layout_file or None)
+        self.player = Player(bag, cfg, lay.period_ns, self._publish)
+        self._pubs: dict[str, Any] = {}
+        for t_in, t_out in self.player.topic_map.items():
+            mt = self.player.msgtypes[t_in]
+            self._pubs[t_out] = self.create_publisher(RclpyFactory.msg_class(mt), t_out, _qos(t_in, mt))
+        self.cfg = cfg
+        self._clock_pub = None
+        if cfg.publish_clock:
+            self._clock_pub = self.create_publisher(Clock, "/clock", QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+            self.create_timer(1.0 / clock_hz, self._publish_clock)
+        b = self.player.bag
+        skipped = f"; unknown types skipped: {sorted(b.unknown_topics)}" if b.unknown_topics else ""
+        self.get_logger().info(
+            f"replaying {bag}: {len(self._pubs)} topics, {self.player.per_loop} messages, {b.duration_ns / 1e9:.2f} s, "
+            f"rate {cfg.rate:g}, loop {cfg.loop}, offset {cfg.start_offset_s:g} s, restamp {cfg.restamp}{skipped}"
+        )
+        self.finished = False
+        self.error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="bag-replay", daemon=False)
+        self._thread.start()
+
+    def _param(self, name: str, default: Any, description: str) -> Any:
+        self.declare_parameter(name, default, ParameterDescriptor(description=description))
+        return self.get_parameter(name).value
+
+    def _publish(self, topic: str, data: bytes) -> None:
+        self._pubs[topic].publish(data)  # serialized CDR goes out as is
+
+    def _publish_clock(self) -> None:
+        if self._clock_pub is not None:
+            self._clock_pub.publish(Clock(clock=ns_to_time(self.player.clock_ns())))
+
+    def _on_loop(self, loop: int, tl: Timeline) -> None:
+        if self.cfg.restamp:
+            self.get_logger().info(
+                f"loop {loop}: header.stamp = {tl.start_ns} + (original - {tl.bag_t0_ns} + {loop} * {tl.loop_len_ns}) / {tl.rate:g} ns"
+            )
+        elif loop > 0:
+            self.get_logger().info(f"loop {loop}: original stamps restart (time goes backwards by {tl.loop_len_ns / 1e9:.3f} s)")
+
+    def _on_progress(self, pr: Progress) -> None:
+        pct = 100.0 * (pr.published % max(pr.per_loop, 1)) / max(pr.per_loop, 1)
+        s = pr.stats.summary(self.late_threshold_ms)
+        self.get_logger().info(
+            f"loop {pr.loop}: {pct:5.1f}% ({pr.bag_pos_s:.1f}/{pr.bag_span_s:.1f} s), {pr.published} published, "
+            f"lateness p50 {s['p50_ms']:.2f} ms p99 {s['p99_ms']:.2f} ms"
+        )
+
+    def _run(self) -> None:
+        try:
+            if self.player.stop_event.wait(self.start_delay_s):
+                return
+            stats = self.player.run(on_progress=self._on_progress, progress_period_s=self.progress_period_s, on_loop=self._on_loop)
+            self.get_logger().info(f"replay done ({self.player.loops_done} loop(s)): {stats.format(self.late_threshold_ms)}")
+            if self.report_path:
+                report = {**stats.summary(self.late_threshold_ms), "rate": self.cfg.rate,
+                          "per_topic": dict(stats.per_topic), "loops": self.player.loops_done,
+                          "publish_call_p50_ms": _pct(self.player.publish_ns, 50), "publish_call_p99_ms": _pct(self.player.publish_ns, 99)}
+                Path(self.report_path).write_text(json.dumps(report, indent=1), encoding="utf-8")
+        except BaseException as exc:  # noqa: BLE001 - reported, then the process ends
+            self.error = exc
+            self.get_logger().error(f"replay failed: {type(exc).__name__}: {exc}")
+        finally:
+            self.finished = True
+
+    def on_shutdown(self) -> None:
+        if not self.finished:
+            self.get_logger().warning("stopping before the end of the replay (signal or executor error)")
+        self.player.stop()
+        self._thread.join(timeout=3.0)
+        self.player.close()
+
+
+def _pct(values_ns: list[int], q: float) -> float:
+    import numpy as np
+
+    return float(np.percentile(np.asarray(values_ns) / 1e6, q)) if values_ns else 0.0
+
+
+def main(args: list[str] | None = None) -> int:
+    sys.setswitchinterval(0.0005)  # the prefetch thread must not hold the GIL across a due time (default 5 ms)
+    holder: list[BagReplayNode] = []
+
+    def factory() -> BagReplayNode:
+        try:
+            holder.append(BagReplayNode())
+        except (BagError, ReplayError) as exc:  # a clear one-line error instead of a traceback
+            print(f"bag_replay: {type(exc).__name__}: {exc}", file=sys.stderr)
+            raise SystemExit(2) from None
+        return holder[0]
+
+    rc = run_node(factory, args)
+    if holder and holder[0].error is not None:
+        return 1
+    return rc
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,220 @@
+"""Bag reading and writing: the demo bag, rclpy- and rosbags-serialized bags, sqlite3, bare .mcap, damage."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import msg_adapters as ma
+from dextacwam_ros.bagio import (
+    BagCorruptError, BagFormatError, BagNotFoundError, BagWriteError, BagWriter, open_bag,
+)
+from dextacwam_ros.bagio.mcap_writer import McapFileWriter
+from dextacwam_ros.layout import load_layout
+
+ROOT = Path(__file__).resolve().parents[1]
+DEMO = ROOT / "bags" / "demo"
+TS = ma.default_typestore()
+pytestmark = pytest.mark.timeout(60)
+
+
+def test_demo_bag_topics_counts_order_and_metadata():
+    lay = load_layout()
+    with open_bag(DEMO) as bag:
+        topics = bag.topics()
+        n = int(bag.custom_data["n_frames"])
+        assert bag.custom_data["task"] in ("handover", "wipe")
+        assert topics[lay.topic("joint_states")].msgtype == "sensor_msgs/msg/JointState"
+        for (h, f), t in lay.tactile_topics().items():
+            assert topics[t].count == n, t
+        assert {topics[t].count for t in topics} == {n}
+        assert abs(bag.duration_ns / 1e9 - n / lay.rate_hz) < 0.1
+        assert not bag.unknown_topics
+        last = -1
+        seen = 0
+        for m in bag.messages():
+            assert m.log_time_ns >= last
+            last = m.log_time_ns
+            seen += 1
+        assert seen == bag.message_count == sum(t.count for t in topics.values())
+        js_topic = lay.topic("joint_states")
+        sel = list(bag.messages([js_topic]))
+        assert len(sel) == n and {m.topic for m in sel} == {js_topic}
+        q = ma.joint_state_to_vector(sel[0].decode(), lay.all_joint_names)
+        assert q.shape == (len(lay.all_joint_names),) and np.all(np.isfinite(q))
+
+
+def test_bare_mcap_file_reads_like_the_bag():
+    mcap_file = next(DEMO.glob("*.mcap"))
+    with open_bag(mcap_file) as bare, open_bag(DEMO) as bag:
+        assert {k: v.count for k, v in bare.topics().items()} == {k: v.count for k, v in bag.topics().items()}
+        assert bare.custom_data == bag.custom_data  # from the MCAP metadata record
+        assert bare.duration_ns == bag.duration_ns
+
+
+def test_rclpy_serialized_bag_reads_despite_fast_cdr_padding(tmp_path):
+    """rclpy adds bytes after an empty trailing float64[]; plain rosbags refuses it (REFERENCE.md D)."""
+    names = ["j1", "j2", "j3"]
+    with BagWriter(tmp_path / "rclpy_bag") as w:
+        for k in range(5):
+            js = ma.vector_to_joint_state(names, [0.1 * k, 0.2, 0.3], k * 1000)  # rclpy object, empty effort
+            w.write("/joint_states", js, 10 + k * 1000)
+            img = ma.array_to_image(np.full((4, 6, 3), k, np.uint8), "rgb8", k * 1000, "cam")
+            w.write("/image", img, 11 + k * 1000)
+    with open_bag(tmp_path / "rclpy_bag") as bag:
+        msgs = list(bag.messages(["/joint_states"]))
+        with pytest.raises(Exception, match="size mismatch"):
+            TS.deserialize_cdr(msgs[0].rawdata, "sensor_msgs/msg/JointState")  # the quirk is present
+        for k, m in enumerate(msgs):
+            np.testing.assert_allclose(ma.joint_state_to_vector(m.decode(), names), [0.1 * k, 0.2, 0.3])
+            assert ma.stamp_ns(m.to_rclpy()) == k * 1000
+        assert bag.trailing_tolerated == len(msgs)
+        imgs = [ma.image_to_array(m.decode()) for m in bag.messages(["/image"])]
+        assert [int(i[0, 0, 0]) for i in imgs] == list(range(5))
+
+
+def test_rosbags_written_mcap_and_sqlite3_bags_read(tmp_path):
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    for plugin in (StoragePlugin.MCAP, StoragePlugin.SQLITE3):
+        path = tmp_path / f"rb_{plugin.name.lower()}"
+        with Writer(path, version=9, storage_plugin=plugin) as w:
+            c_js = w.add_connection("/joint_states", "sensor_msgs/msg/JointState", typestore=TS)
+            c_ps = w.add_connection("/left_arm/ee_pose", "geometry_msgs/msg/PoseStamped", typestore=TS)
+            for k in range(4):
+                js = ma.vector_to_joint_state(["a", "b"], [k, -k], k, types=TS)
+                w.write(c_js, 100 + k, TS.serialize_cdr(js, js.__msgtype__))
+                T = np.eye(4)
+                T[0, 3] = k
+                ps = ma.matrix_to_pose_stamped(T, k, "base_link", TS)
+                w.write(c_ps, 50 + k, TS.serialize_cdr(ps, ps.__msgtype__))
+        with open_bag(path) as bag:
+            assert {t: (i.msgtype, i.count) for t, i in bag.topics().items()} == {
+                "/joint_states": ("sensor_msgs/msg/JointState", 4),
+                "/left_arm/ee_pose": ("geometry_msgs/msg/PoseStamped", 4),
+            }
+            order = [(m.topic, m.log_time_ns) for m in bag.messages()]
+            assert [t for _, t in order] == sorted(t for _, t in order)
+            poses = [ma.pose_to_matrix(m.decode())[0, 3] for m in bag.messages(["/left_arm/ee_pose"])]
+            assert poses == [0.0, 1.0, 2.0, 3.0], plugin
+            js = [m.to_rclpy() for m in bag.messages(["/joint_states"])]  # rosbags bytes -> rclpy
+            assert list(js[3].position) == [3.0, -3.0]
+
+
+def test_bag_writer_output_is_readable_by_rosbags(tmp_path):
+    from rosbags.rosbag2 import Reader
+
+    with BagWriter(tmp_path / "out", custom_data={"run": "x"}) as w:
+        for k in range(3):
+            w.write("/forces", ma.float_array_to_msg(np.ones((2, 3)) * k, ["a", "b"], types=TS), k)
+            w.write("/raw", TS.serialize_cdr(ma.make_header(k, "f", TS), "std_msgs/msg/Header"), k, "std_msgs/msg/Header")
+    with Reader(tmp_path / "out") as r:
+        assert r.message_count == 6
+        assert {c.topic: c.msgtype for c in r.connections} == {
+            "/forces": "std_msgs/msg/Float32MultiArray", "/raw": "std_msgs/msg/Header"}
+        assert r.ros_distro == "kilted"
+        for c, t, raw in r.messages():
+            TS.deserialize_cdr(raw, c.msgtype)
+
+
+def test_writer_errors(tmp_path):
+    with BagWriter(tmp_path / "w") as w:
+        with pytest.raises(BagWriteError, match="need msgtype"):
+            w.write("/x", b"\x00\x01\x00\x00abcd", 0)
+        with pytest.raises(BagWriteError, match="unknown message type 'my_pkg/msg/Nope'"):
+            w.add_topic("/y", "my_pkg/msg/Nope")
+        with pytest.raises(BagWriteError, match="not CDR"):
+            w.write("/z", b"junk", 0, "std_msgs/msg/Header")
+        with pytest.raises(BagWriteError, match="cannot serialize a dict"):
+            w.write("/z", {"a": 1}, 0)
+    with pytest.raises(BagWriteError, match="already exists"):
+        BagWriter(tmp_path / "w")
+
+
+def test_unknown_types_are_listed_and_skipped(tmp_path):
+    path = tmp_path / "mixed.mcap"
+    w = McapFileWriter(path)
+    sid = w.add_schema("acme/msg/Gizmo", "jsonschema", b'{"type": "object"}')
+    cid_json = w.add_channel("/gizmo", sid, "json")
+    sid2 = w.add_schema("std_msgs/msg/Header", "ros2msg", TS.generate_msgdef("std_msgs/msg/Header", ros_version=2)[0].encode())
+    cid_hdr = w.add_channel("/header", sid2, "cdr")
+    sid3 = w.add_schema("acme/msg/Blob", "ros2msg", b"uint8[ data\n")  # does not parse
+    cid_bad = w.add_channel("/blob", sid3, "cdr")
+    sid4 = w.add_schema("acme/msg/Outer", "ros2msg", b"acme/Missing inner\n")  # nested type not embedded
+    cid_missing = w.add_channel("/outer", sid4, "cdr")
+    for k in range(3):
+        w.add_message(cid_json, k, b'{"x": 1}')
+        w.add_message(cid_hdr, k, TS.serialize_cdr(ma.make_header(k, "f", TS), "std_msgs/msg/Header"))
+        w.add_message(cid_bad, k, b"\x00\x01\x00\x00")
+        w.add_message(cid_missing, k, b"\x00\x01\x00\x00")
+    w.finish()
+    with open_bag(path) as bag:
+        assert set(bag.topics()) == {"/gizmo", "/header", "/blob", "/outer"}
+        assert set(bag.unknown_topics) == {"/gizmo", "/blob", "/outer"}
+        assert "json" in bag.unknown_topics["/gizmo"]
+        got = [m.topic for m in bag.messages()]
+        assert got == ["/header"] * 3
+        assert bag.skipped == {"/gizmo": 3, "/blob": 3, "/outer": 3}
+
+
+def _copy_demo_mcap(tmp_path: Path) -> Path:
+    src = next(DEMO.glob("*.mcap"))
+    dst = tmp_path / src.name
+    shutil.copy(src, dst)
+    return dst
+
+
+@pytest.mark.parametrize("keep,data_intact", [(0.5, False), (0.999, True), (20, False)])
+def test_truncated_mcap_names_file_and_offset(tmp_path, keep, data_intact):
+    path = _copy_demo_mcap(tmp_path)
+    data = path.read_bytes()
+    n = int(len(data) * keep) if keep < 1 else keep
+    path.write_bytes(data[:n])
+    with pytest.raises(BagCorruptError, match=rf"{path.name}: .*at byte offset \d+") as ei:
+        open_bag(path)
+    assert ei.value.offset is not None and 0 <= ei.value.offset <= n
+    with open_bag(path, recover=True) as bag:  # reads up to the damage
+        assert bag.defects and bag.defects[0].offset == ei.value.offset
+        got = sum(1 for _ in bag.messages())
+        assert got == bag.message_count
+        assert (got == 8700) == data_intact  # cut in the summary only: every chunk is still there
+
+
+def test_corrupted_chunk_is_reported_with_offset(tmp_path):
+    path = _copy_demo_mcap(tmp_path)
+    data = bytearray(path.read_bytes())
+    with open_bag(path) as bag:
+        off = bag.sources[0]._chunk_indexes[1].chunk_start_offset  # second chunk
+    for i in range(off + 200, off + 260):
+        data[i] ^= 0x5A
+    path.write_bytes(bytes(data))
+    with open_bag(path) as bag:
+        with pytest.raises(BagCorruptError, match=rf"corrupted Chunk record .* at byte offset {off}"):
+            for _ in bag.messages():
+                pass
+
+
+def test_not_a_bag_and_bad_metadata(tmp_path):
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(np.random.default_rng(0).bytes(5000))
+    with pytest.raises(BagCorruptError, match="junk.mcap: not an MCAP file .* at byte offset 0"):
+        open_bag(junk)
+    db = tmp_path / "junk.db3"
+    db.write_bytes(b"SQLite format 3\x00" + bytes(2000))
+    with pytest.raises(BagCorruptError, match="junk.db3: damaged or not an sqlite3 database"):
+        open_bag(db)
+    bagdir = tmp_path / "bag"
+    bagdir.mkdir()
+    (bagdir / "metadata.yaml").write_text("just: [a, list\n")
+    with pytest.raises(BagFormatError, match="metadata.yaml: not a rosbag2 metadata file"):
+        open_bag(bagdir)
+    (bagdir / "metadata.yaml").write_text("rosbag2_bagfile_information: {relative_file_paths: [gone_0.mcap]}\n")
+    with pytest.raises(BagNotFoundError, match="gone_0.mcap: storage file listed by the bag does not exist"):
+        open_bag(bagdir)
+    with pytest.raises(BagNotFoundError, match="no such bag"):
+        open_bag(tmp_path / "nothing_here")
+    with open_bag(DEMO) as bag, pytest.raises(BagFormatError, match=r"no topics \['/nope'\]"):
+        next(bag.messages(["/nope"]))

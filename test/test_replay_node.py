@@ -1,0 +1,81 @@
+"""bag_replay over real DDS: a subscriber in this process receives restamped messages, remaps and /clock."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from dextacwam_ros.layout import load_layout
+from dextacwam_ros.recorder import make_test_bag
+
+ROOT = Path(__file__).resolve().parents[1]
+LAY = load_layout()
+pytestmark = pytest.mark.timeout(60)
+
+
+def test_bag_replay_node_publishes_restamped_remapped_with_clock(tmp_path):
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import Image, JointState
+
+    bag = tmp_path / "bag"
+    make_test_bag(bag, duration_s=1.0, camera_hw=(32, 48))
+    n_frames = round(1.0 * LAY.rate_hz)
+    js_topic, cam_topic = LAY.topic("joint_states"), LAY.topic("camera_raw", view="head")
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    node = rclpy.create_node("replay_test_listener", context=ctx)
+    got: dict[str, list[tuple[int, int]]] = {"js": [], "cam": [], "clock": []}
+    qos = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
+
+    def stamp(msg) -> int:
+        return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+    node.create_subscription(JointState, js_topic, lambda m: got["js"].append((stamp(m), time.time_ns())), qos)
+    node.create_subscription(Image, "/test/head", lambda m: got["cam"].append((stamp(m), time.time_ns())), qos)
+    node.create_subscription(Clock, "/clock", lambda m: got["clock"].append((m.clock.sec * 10**9 + m.clock.nanosec, 0)), qos)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    cmd = [sys.executable, "-m", "dextacwam_ros.nodes.bag_replay", "--ros-args", "-p", f"bag:={bag}", "-p", "rate:=2.0",
+           "-p", f"remap:=['{cam_topic}:=/test/head']", "-p", "publish_clock:=true", "-p", "start_delay_s:=2.0"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 40
+        while proc.poll() is None and time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.05)
+        for _ in range(20):
+            ex.spin_once(timeout_sec=0.02)
+        out = proc.communicate(timeout=10)[0]
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+            proc.wait(timeout=5)
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+    assert proc.returncode == 0, out
+    assert "replay done (1 loop(s))" in out and "publish lateness p50" in out, out
+    assert len(got["js"]) == n_frames and len(got["cam"]) == n_frames, (len(got["js"]), len(got["cam"]), out)
+    for s, t_rx in got["js"] + got["cam"]:
+        assert abs(t_rx - s) < 0.5e9  # restamped onto the replay clock (the recording is from 2025)
+    js_stamps = [s for s, _ in got["js"]]
+    assert all(b > a for a, b in zip(js_stamps, js_stamps[1:]))
+    assert abs((js_stamps[-1] - js_stamps[0]) - (n_frames - 1) * LAY.period_ns / 2.0) < 2e6  # 2x rate
+    assert {s for s, _ in got["cam"]} == set(js_stamps)  # camera and joints of a frame share one stamp
+    clocks = [c for c, _ in got["clock"]]
+    assert len(clocks) > 10 and all(b >= a for a, b in zip(clocks, clocks[1:]))
+
+
+def test_bag_replay_node_bad_bag_is_a_clear_error(tmp_path):
+    cmd = [sys.executable, "-m", "dextacwam_ros.nodes.bag_replay", "--ros-args", "-p", f"bag:={tmp_path / 'missing'}"]
+    res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=30)
+    assert res.returncode == 2
+    assert f"BagNotFoundError: {tmp_path / 'missing'}: no such bag" in res.stderr
+    assert "Traceback" not in res.stderr
