@@ -7,6 +7,7 @@ import sys
 import time
 from collections.abc import Sequence
 
+from dextacwam_ros.bagio import BagError
 from dextacwam_ros.recorder.episode import make_episode_bag
 
 
@@ -44,7 +45,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             compressed=args.compressed, tactile_compressed=(args.compressed and not args.raw_tactile),
             jpeg_quality=args.jpeg_quality, overwrite=args.overwrite, progress=not args.no_progress,
         )
-    except (ValueError, OSError) as exc:
+    except (ValueError, OSError, BagError) as exc:
         print(f"dextacwam-make-bag: {exc}", file=sys.stderr)
         return 2
     size = sum(f.stat().st_size for f in res.path.iterdir())

@@ -14,7 +14,7 @@ UPPER_ARM_M = 0.30
 FOREARM_M = 0.30
 SHOULDER_Y_M = 0.22
 SHOULDER_Z_M = 0.34
-PALM_LEN_M = 0.07
+PALM_LEN_M = 0.085
 PALM_HALF_WIDTH_M = 0.04
 FINGER_SEG_M = (0.035, 0.03)
 
@@ -87,9 +87,13 @@ def finger_polylines(T_ee: np.ndarray, closure: np.ndarray) -> list[np.ndarray]:
     return lines
 
 
-def palm_corners(T_ee: np.ndarray) -> np.ndarray:
-    """4 corners [4, 3] of the palm quad (back of the hand)."""
+PALM_THICK_M = 0.045
+
+
+def palm_faces(T_ee: np.ndarray) -> list[np.ndarray]:
+    """The 6 faces [4, 3] of the palm box (width x thickness x length, from the wrist along the approach)."""
     R, W = T_ee[:3, :3], T_ee[:3, 3] - TOOL_OFFSET_M * T_ee[:3, 2]
-    x, z = R[:, 0], R[:, 2]
-    w = PALM_HALF_WIDTH_M
-    return np.stack([W - w * x, W + w * x, W + w * x + PALM_LEN_M * z, W - w * x + PALM_LEN_M * z])
+    x, y, z = R[:, 0], R[:, 1], R[:, 2]
+    w, t = PALM_HALF_WIDTH_M, PALM_THICK_M / 2
+    c = np.array([W + i * w * x + j * t * y + k * PALM_LEN_M * z for i in (-1, 1) for j in (-1, 1) for k in (0, 1)])
+    return [c[list(f)] for f in ((0, 1, 3, 2), (4, 5, 7, 6), (0, 1, 5, 4), (2, 3, 7, 6), (0, 2, 6, 4), (1, 3, 7, 5))]

@@ -146,11 +146,13 @@ class SceneRenderer:
             if h != skip_hand:
                 items.append(((S + E) / 2, "seg", (S, E, 0.045, self.ARM_RGB)))
                 items.append(((E + W) / 2, "seg", (E, W, 0.038, self.ARM_RGB)))
-                palm = kin.palm_corners(Te)
-                items.append((palm.mean(0), "poly", (palm, self.HAND_RGB)))
+                faces = kin.palm_faces(Te)
+                centre = np.mean([f.mean(0) for f in faces], axis=0)
+                for f in faces:
+                    items.append((f.mean(0), "box", (f, centre, self.HAND_RGB)))
             for line in kin.finger_polylines(Te, st.closure_meas[h]):
                 for a, b in zip(line, line[1:]):
-                    items.append(((a + b) / 2, "seg", (a, b, 0.009, self.FINGER_RGB)))
+                    items.append(((a + b) / 2, "seg", (a, b, 0.011, self.FINGER_RGB)))
         return items
 
     def render(self, st: FrameState, cam: Camera, skip_hand: str | None = None) -> np.ndarray:
@@ -166,20 +168,20 @@ class SceneRenderer:
                 self._poly(img, cam, payload[0], payload[1])
             elif kind == "seg":
                 self._segment(img, cam, *payload)
-            else:  # cube face, back-face culled and shaded
-                P = payload
+            else:  # a face of the cube or of a palm box: back-face culled and shaded
+                P, centre, rgb = (payload, st.T_cube[:3, 3], self.cube_rgb) if kind == "face" else payload
                 n = np.cross(P[1] - P[0], P[3] - P[0])
                 n /= np.linalg.norm(n)
-                if np.dot(n, P.mean(0) - st.T_cube[:3, 3]) < 0:
+                if np.dot(n, P.mean(0) - centre) < 0:
                     n = -n
                 if np.dot(n, cam_pos - P.mean(0)) > 0:
-                    self._poly(img, cam, P, _shade(self.cube_rgb, n))
+                    self._poly(img, cam, P, _shade(rgb, n))
         return img
 
 
 def head_camera(hw: tuple[int, int]) -> Camera:
     """The head camera: above and behind the shoulders, looking down at the workspace."""
-    return Camera(look_at(np.array([-0.05, 0.0, 0.70]), np.array([0.45, 0.0, 0.05])), hw, fov_scale=1.1)
+    return Camera(look_at(np.array([0.0, 0.0, 0.80]), np.array([0.45, 0.0, 0.04])), hw, fov_scale=1.0)
 
 
 def wrist_camera(T_ee: np.ndarray, hw: tuple[int, int]) -> Camera:
