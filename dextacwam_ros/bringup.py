@@ -23,6 +23,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import yaml
+
 from dextacwam_ros import stack
 from dextacwam_ros.layout import params_dir
 from dextacwam_ros.ros_env import configure_ros_env
@@ -43,16 +45,24 @@ class Bringup:
         self.log_dir = log_dir
         self.overrides = overrides or {}
         self.children: list[Child] = []
+        self.resources: dict[str, dict[str, float]] = {}
         self.env = dict(os.environ)
         configure_ros_env(self.env, domain_id=domain_id)
         self.env["PYTHONUNBUFFERED"] = "1"
         log_dir.mkdir(parents=True, exist_ok=True)
 
     def command(self, spec: stack.NodeSpec, extra: list[str] | None = None) -> list[str]:
-        args = [sys.executable, "-m", spec.module, "--ros-args", "--params-file", str(self.params_file)]
-        for kv in self.overrides.get(spec.name, []) + list(extra or []):
-            args += ["-p", kv]
-        return args
+        """The node's command line, with a params file that has this run's overrides merged in.
+
+        (A --params-file value wins over a -p on the same command line in rcl, whatever the order, so
+        overrides are written into a per-node copy of the params file instead.)
+        """
+        kvs = self.overrides.get(spec.name, []) + list(extra or [])
+        params = self.params_file
+        if kvs:
+            params = self.log_dir / f"{spec.name}.params.yaml"
+            params.write_text(yaml.safe_dump(merge_overrides(self.params_file, spec.name, kvs)), encoding="utf-8")
+        return [sys.executable, "-m", spec.module, "--ros-args", "--params-file", str(params)]
 
     def start(self, name: str, extra: list[str] | None = None) -> Child:
         spec = stack.node(name)
@@ -67,6 +77,26 @@ class Bringup:
         child = Child(name, proc, log_path)
         self.children.append(child)
         return child
+
+    def sample_resources(self) -> None:
+        """Track each child's peak RSS and CPU time (psutil), for the report."""
+        import psutil
+
+        for c in self.children:
+            try:
+                p = psutil.Process(c.proc.pid)
+                rss = p.memory_info().rss
+                cpu = p.cpu_times()
+            except (psutil.NoSuchProcess, psutil.AccessDenied):
+                continue
+            r = self.resources.setdefault(c.name, {"rss_peak_mb": 0.0, "cpu_s": 0.0, "wall_s": 0.0})
+            r["rss_peak_mb"] = max(r["rss_peak_mb"], rss / 2**20)
+            r["cpu_s"] = cpu.user + cpu.system
+            r["wall_s"] = time.monotonic() - c.started_s
+
+    def resource_report(self) -> dict[str, dict[str, float]]:
+        return {n: {"cpu_pct": round(100 * r["cpu_s"] / max(r["wall_s"], 1e-9), 1), "rss_peak_mb": round(r["rss_peak_mb"], 1),
+                    "cpu_s": round(r["cpu_s"], 2)} for n, r in self.resources.items()}
 
     def dead(self) -> list[Child]:
         return [c for c in self.children if c.proc.poll() is not None]
@@ -106,6 +136,18 @@ class Bringup:
                 return "\n".join(c.log_path.read_text(errors="replace").splitlines()[-lines:])
         path = self.log_dir / f"{name}.log"
         return "\n".join(path.read_text(errors="replace").splitlines()[-lines:]) if path.exists() else ""
+
+
+def merge_overrides(params_file: Path, node: str, kvs: list[str]) -> dict:
+    """The params file's content with `name:=value` overrides set in the node's section."""
+    data = yaml.safe_load(params_file.read_text(encoding="utf-8")) or {}
+    section = data.setdefault(node, {}).setdefault("ros__parameters", {})
+    for kv in kvs:
+        name, sep, value = kv.partition(":=")
+        if not sep or not name:
+            raise ValueError(f"parameter override {kv!r} for {node}: expected name:=value")
+        section[name] = yaml.safe_load(value) if value != "" else ""
+    return data
 
 
 class ReadyWatcher:
@@ -185,6 +227,7 @@ def run(a: argparse.Namespace) -> int:
         overrides.setdefault("compressor_node", []).append(f"model_config:={a.model_config}")
     if a.synchronous:
         overrides.setdefault("inference_node", []).append("mode:=synchronous")
+        overrides.setdefault("executor_node", []).append("latency_matching:=false")
     if not a.no_monitor:
         mon = overrides.setdefault("monitor_node", [])
         if a.record:
@@ -233,6 +276,7 @@ def run(a: argparse.Namespace) -> int:
                 break
             if a.duration and time.monotonic() - t_replay >= a.duration:
                 break
+            b.sample_resources()
             dead = [c for c in b.dead() if c.name != "bag_replay"]
             if dead:
                 for c in dead:
@@ -241,6 +285,7 @@ def run(a: argparse.Namespace) -> int:
                 break
             stop.wait(0.2)
     finally:
+        b.sample_resources()
         t_stop = time.monotonic()
         codes = b.stop(grace_s=5.0)
         watcher.close()
@@ -250,7 +295,11 @@ def run(a: argparse.Namespace) -> int:
         if unclean and rc == 0:
             rc = 1
     if a.report and a.report.exists():
-        print_report(json.loads(a.report.read_text()))
+        report = json.loads(a.report.read_text())
+        report["processes"] = b.resource_report()
+        report["run"]["mode"] = "synchronous" if a.synchronous else "async"
+        a.report.write_text(json.dumps(report, indent=1))
+        print_report({k: report[k] for k in ("summary", "run", "processes")})
     return rc
 
 

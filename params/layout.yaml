@@ -47,6 +47,7 @@ topics:
   camera_raw: /cameras/{view}/image_raw
   camera_compressed: /cameras/{view}/image_raw/compressed
   tactile_raw: /tactile/{hand}/{finger}/image_raw
+  tactile_compressed: /tactile/{hand}/{finger}/image_raw/compressed
   fingertip_wrench: /tactile/{hand}/{finger}/wrench
   joint_states: /joint_states
   ee_pose: /{hand}_arm/ee_pose

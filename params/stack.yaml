@@ -6,17 +6,17 @@
 
 camera_node:
   ros__parameters:
-    transport: compressed        # the demo bag records jpeg CompressedImage; 'raw' for sensor_msgs/Image
+    transport: auto              # subscribe Image and CompressedImage; 'raw' / 'compressed' for one
     stale_after_s: 0.5
 
 tactile_node:
   ros__parameters:
-    transport: compressed
+    transport: auto
     finger_sync_tol_s: 0.016
     health.max_fill: 5
     health.max_blank_before_first: 15
     health.recover_frames: 3
-    health.frozen_frames: 30
+    health.frozen_frames: 0       # TODO(recorder noise): synthetic tactile frames are noise-free
     health.stale_timeout_s: 0.25
 
 compressor_node:

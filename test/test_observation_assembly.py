@@ -2,37 +2,31 @@ import numpy as np
 import pytest
 
 from dextacwam_ros.core.observation import (
-    ObservationIncomplete, TimedBuffer, check_fresh, match_within, newest_pair, require_finite)
+    ObservationIncomplete, check_fresh, match_within, newest_pair, require_finite)
+from dextacwam_ros.core.sync import StampBuffer
 
 MS = 1_000_000
 
 
 def test_camera_frame_must_be_within_one_frame_period_of_t_obs():
-    buf = TimedBuffer[str](10)
+    buf = StampBuffer[str](10)
     for k in range(5):
-        buf.add(1000 * MS + k * 33 * MS, f"f{k}")
+        buf.push(1000 * MS + k * 33 * MS, f"f{k}")
     assert match_within(buf, 1100 * MS, 33 * MS, "head").item == "f3"  # 1099 ms
     with pytest.raises(ObservationIncomplete, match="head: NOT_SYNCHRONISED: nearest message is 68.0 ms"):
         match_within(buf, 1200 * MS, 33 * MS, "head")
     with pytest.raises(ObservationIncomplete, match="wrist: NO_DATA"):
-        match_within(TimedBuffer[str](3), 0, 33 * MS, "wrist")
+        match_within(StampBuffer[str](3), 0, 33 * MS, "wrist")
 
 
 def test_newest_pair_takes_the_newest_synchronised_left_right_latents():
-    left, right = TimedBuffer[int](10), TimedBuffer[int](10)
+    left, right = StampBuffer[int](10), StampBuffer[int](10)
     for t in (100, 133, 166, 200):
-        left.add(t * MS, t)
+        left.push(t * MS, t)
     for t in (100, 133, 166):  # right hand lags one frame
-        right.add(t * MS, t)
+        right.push(t * MS, t)
     t_obs, (ml, mr) = newest_pair([left, right], ["left", "right"], 10 * MS)
     assert (t_obs, ml.item, mr.item) == (166 * MS, 166, 166)
-
-
-def test_buffer_is_bounded_and_ordered():
-    buf = TimedBuffer[int](3)
-    for t in (5, 1, 4, 2, 3):
-        buf.add(t, t)
-    assert [t for t, _ in buf.items()] == [3, 4, 5]
 
 
 def test_stale_and_non_finite_are_refused_with_the_stream_named():

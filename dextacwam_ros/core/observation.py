@@ -9,13 +9,14 @@ instead of running the model on a mismatched observation.
 
 from __future__ import annotations
 
-import bisect
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Generic, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
+
+from dextacwam_ros.core.sync import StampBuffer
 
 T = TypeVar("T")
 
@@ -30,54 +31,18 @@ class ObservationIncomplete(Exception):
         self.detail = detail
 
 
-class TimedBuffer(Generic[T]):
-    """Items by stamp (ascending), bounded by count; nearest-stamp lookup."""
-
-    def __init__(self, capacity: int) -> None:
-        self.capacity = int(capacity)
-        self._t: list[int] = []
-        self._items: list[T] = []
-
-    def __len__(self) -> int:
-        return len(self._t)
-
-    def clear(self) -> None:
-        self._t.clear()
-        self._items.clear()
-
-    def add(self, t_ns: int, item: T) -> None:
-        """Insert in stamp order (callers reject duplicates/out-of-order upstream)."""
-        i = bisect.bisect_right(self._t, t_ns)
-        self._t.insert(i, t_ns)
-        self._items.insert(i, item)
-        if len(self._t) > self.capacity:
-            del self._t[0]
-            del self._items[0]
-
-    def newest(self) -> tuple[int, T] | None:
-        return (self._t[-1], self._items[-1]) if self._t else None
-
-    def nearest(self, t_ns: int) -> tuple[int, T] | None:
-        if not self._t:
-            return None
-        i = bisect.bisect_left(self._t, t_ns)
-        cands = [j for j in (i - 1, i) if 0 <= j < len(self._t)]
-        j = min(cands, key=lambda k: abs(self._t[k] - t_ns))
-        return self._t[j], self._items[j]
-
-    def items(self) -> list[tuple[int, T]]:
-        return list(zip(self._t, self._items))
-
-
 @dataclass
 class Matched(Generic[T]):
     t_ns: int
     item: T
 
 
-def match_within(buf: TimedBuffer[T], t_ns: int, tol_ns: int, stream: str) -> Matched[T]:
+_ANY = 1 << 62
+
+
+def match_within(buf: StampBuffer[T], t_ns: int, tol_ns: int, stream: str) -> Matched[T]:
     """The item nearest t_ns, or ObservationIncomplete if none within tol_ns."""
-    hit = buf.nearest(t_ns)
+    hit = buf.nearest(t_ns, _ANY)
     if hit is None:
         raise ObservationIncomplete(stream, "NO_DATA", "nothing received yet")
     dt = abs(hit[0] - t_ns)
@@ -87,7 +52,7 @@ def match_within(buf: TimedBuffer[T], t_ns: int, tol_ns: int, stream: str) -> Ma
     return Matched(hit[0], hit[1])
 
 
-def newest_pair(bufs: Sequence[TimedBuffer[T]], names: Sequence[str], tol_ns: int) -> tuple[int, list[Matched[T]]]:
+def newest_pair(bufs: Sequence[StampBuffer[T]], names: Sequence[str], tol_ns: int) -> tuple[int, list[Matched[T]]]:
     """Newest stamp t such that every buffer has an item within tol_ns of it; t = max of those stamps.
 
     Tries the newest item of each buffer as the reference, newest first.
@@ -95,7 +60,7 @@ def newest_pair(bufs: Sequence[TimedBuffer[T]], names: Sequence[str], tol_ns: in
     for b, n in zip(bufs, names):
         if len(b) == 0:
             raise ObservationIncomplete(n, "NO_DATA", "nothing received yet")
-    refs = sorted({b.newest()[0] for b in bufs if b.newest() is not None}, reverse=True)  # type: ignore[index]
+    refs = sorted({b.latest()[0] for b in bufs if b.latest() is not None}, reverse=True)  # type: ignore[index]
     last_err: ObservationIncomplete | None = None
     for t_ref in refs:
         try:

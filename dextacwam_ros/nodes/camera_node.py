@@ -20,20 +20,21 @@ class CameraNode(StackNode):
         super().__init__("camera_node")
         lay = self.layout
         self.cameras: list[str] = list(self.declare("cameras", list(lay.cameras), "camera views to ingest, in model order"))
-        self.transport = self.declare("transport", "raw", "'raw' (sensor_msgs/Image) or 'compressed' (CompressedImage)")
+        self.transport = self.declare("transport", "auto", "'raw' (sensor_msgs/Image), 'compressed' (CompressedImage) or 'auto' (both)")
         self.stale_after_s = self.declare("stale_after_s", 0.5, "a camera with no frame for this long is STALE")
         self.restart_jump_s = self.declare("restart_jump_s", 1.0, "a stamp this far backwards means the source restarted")
-        if self.transport not in ("raw", "compressed"):
-            raise ValueError(f"camera_node: transport must be 'raw' or 'compressed', got {self.transport!r}")
+        if self.transport not in ("raw", "compressed", "auto"):
+            raise ValueError(f"camera_node: transport must be 'raw', 'compressed' or 'auto', got {self.transport!r}")
         self.slots = LatestSlots(self.cameras)
         self.order = {v: StampOrder(int(self.restart_jump_s * 1e9)) for v in self.cameras}
         self.last_ok_ns: dict[str, int | None] = {v: None for v in self.cameras}
         self.rejected: dict[str, int] = {v: 0 for v in self.cameras}
         self.pubs = {v: self.create_publisher(Image, lay.topic("vision", view=v), SENSOR_QOS) for v in self.cameras}
-        msg_type = Image if self.transport == "raw" else CompressedImage
-        key = "camera_raw" if self.transport == "raw" else "camera_compressed"
+        kinds = [(Image, "camera_raw"), (CompressedImage, "camera_compressed")]
+        kinds = [k for k in kinds if self.transport == "auto" or (self.transport == "raw") == (k[0] is Image)]
         for v in self.cameras:
-            self.create_subscription(msg_type, lay.topic(key, view=v), lambda m, v=v: self._on_image(v, m), SENSOR_QOS)
+            for msg_type, key in kinds:
+                self.create_subscription(msg_type, lay.topic(key, view=v), lambda m, v=v: self._on_image(v, m), SENSOR_QOS)
             self.set_health(v, ma.STALE, "no frame yet")
         self.create_timer(0.25, self._check_stale)
         self._worker = threading.Thread(target=self._work, name="camera_worker", daemon=False)

@@ -26,8 +26,8 @@ from std_msgs.msg import Header
 import msg_adapters as ma
 from dextacwam_ros.core.memory import MemoryWindow
 from dextacwam_ros.core.norm_table import load_norm_table
-from dextacwam_ros.core.observation import TimedBuffer
-from dextacwam_ros.core.stamp_order import StampOrder
+from dextacwam_ros.core.observation import ObservationIncomplete, newest_pair
+from dextacwam_ros.core.sync import StampBuffer
 from dextacwam_ros.layout import params_dir
 from dextacwam_ros.nodes.common import SENSOR_QOS, StackNode, stamp_ns
 from dextacwam_ros.nodes.runner import run_node
@@ -51,11 +51,10 @@ class CompressorNode(StackNode):
             raise ValueError(f"compressor_node: mode must be 'on_request' or 'continuous', got {self.mode!r}")
         self.hands = list(lay.hands)
         self._lock = threading.Lock()
-        self._latest: dict[str, tuple[int, np.ndarray] | None] = {h: None for h in self.hands}
-        self._done_stamp: dict[str, int] = {h: -1 for h in self.hands}
-        self.order = {h: StampOrder() for h in self.hands}
-        self.joints = TimedBuffer[np.ndarray](60)
-        self.joint_order = StampOrder()
+        self.stacks = {h: StampBuffer[np.ndarray](8) for h in self.hands}
+        self._done_stamp = -1
+        self.pair_tol_ns = int(p("pair_tol_s", 0.016, "max stamp difference of the left and right stacks compressed together") * 1e9)
+        self.joints = StampBuffer[np.ndarray](60)
         self.memory = {h: MemoryWindow(slots=4, commit_period_ns=lay.chunk_len * lay.period_ns) for h in self.hands}
         self._requested = threading.Event()
         self._stop = threading.Event()
@@ -93,6 +92,7 @@ class CompressorNode(StackNode):
         else:
             self.pose_mean, self.pose_std = table.hand_pose_mean, table.hand_pose_std
         self.source = src
+        self.future_from_frame = self._check_future_shortcut()
         # warm up once (first calls allocate)
         h, w = self.layout.image_hw
         zeros = np.zeros((len(self.layout.fingers), h, w), dtype=np.uint8)
@@ -101,26 +101,23 @@ class CompressorNode(StackNode):
     # -- subscriptions --------------------------------------------------------------------------
     def _on_stack(self, hand: str, msg: Image) -> None:
         t = stamp_ns(msg.header.stamp)
-        v = self.order[hand].check(t)
-        if v == "restart":
-            self.latency.count(f"{hand}.source_restarts")
-            with self._lock:
-                self.memory[hand].reset()
-        elif v != "ok":
-            self.latency.count(f"{hand}.rejected_{v}")
-            return
         try:
             stack = ma.image_to_fingers(msg)
             if stack.shape != (len(self.layout.fingers), *self.layout.image_hw):
                 raise ma.ImageFormatError(f"tactile/{hand}: expected [5, {self.layout.image_hw}], got {stack.shape}")
-        except ma.ImageFormatError as exc:
+        except ma.MsgAdapterError as exc:
             self.latency.count(f"{hand}.rejected_bad_image")
             self.set_health(f"input/{hand}", ma.ERROR, str(exc))
             return
         with self._lock:
-            if self._latest[hand] is not None and self._latest[hand][0] > self._done_stamp[hand]:
-                self.latency.count(f"{hand}.superseded")  # never compressed: a newer stack arrived first
-            self._latest[hand] = (t, stack)
+            v = self.stacks[hand].push(t, stack)
+            if v == "restart":
+                self.memory[hand].reset()
+        if v == "restart":
+            self.latency.count(f"{hand}.source_restarts")
+        elif v != "ok":
+            self.latency.count(f"{hand}.rejected_{v}")
+            return
         if self.mode == "continuous":
             self._requested.set()
 
@@ -132,13 +129,8 @@ class CompressorNode(StackNode):
             self.latency.count("joint_states.rejected")
             self.set_health("input/joint_states", ma.ERROR, str(exc))
             return
-        t = stamp_ns(msg.header.stamp)
         with self._lock:
-            v = self.joint_order.check(t)
-            if v == "restart":
-                self.joints.clear()
-            if v in ("ok", "restart"):
-                self.joints.add(t, q)
+            self.joints.push(stamp_ns(msg.header.stamp), q)
 
     def _on_request(self, _msg: Header) -> None:
         self.latency.count("requests")
@@ -165,38 +157,63 @@ class CompressorNode(StackNode):
                 time.sleep(max(0.0, min_period - (time.perf_counter() - t0)))
 
     def _update_all(self) -> None:
+        """Compress the newest left/right stacks of one capture (stamps within pair_tol)."""
         now = self.now_ns()
         n_h = len(self.layout.joints[f"{self.hands[0]}_hand"])
-        for i, hand in enumerate(self.hands):
-            with self._lock:
-                latest = self._latest[hand]
-                jt = self.joints.nearest(latest[0]) if latest is not None else None
-            if latest is None:
-                self.set_health(hand, ma.STALE, "no tactile stack received")
-                continue
-            t, stack = latest
-            age = now - t
-            if age > self.max_age_s * 1e9:
-                self.latency.count(f"{hand}.stale")
-                self.set_health(hand, ma.STALE, f"newest tactile stack is {age / 1e6:.0f} ms old")
-                continue
-            if jt is None or abs(jt[0] - t) > self.joint_tol_s * 1e9:
-                self.latency.count(f"{hand}.no_hand_pose")
-                self.set_health(hand, ma.STALE, "no joint state near the tactile stamp (hand pose unknown)")
-                continue
-            sl = slice(i * n_h, (i + 1) * n_h)
+        with self._lock:
+            try:
+                t_pair, matched = newest_pair([self.stacks[h] for h in self.hands], self.hands, self.pair_tol_ns)
+            except ObservationIncomplete as exc:
+                self.latency.count(f"{exc.stream}.{exc.reason.lower()}")
+                self.set_health(exc.stream, ma.STALE, f"cannot compress: {exc}")
+                return
+            jt = self.joints.nearest(t_pair, int(self.joint_tol_s * 1e9))
+            fresh = t_pair > self._done_stamp
+        if not fresh:
+            self.latency.count("no_new_stacks")
+            return
+        age = now - t_pair
+        if age > self.max_age_s * 1e9:
+            self.latency.count("stale")
+            self.set_health("tactile", ma.STALE, f"newest tactile stacks are {age / 1e6:.0f} ms old")
+            return
+        if jt is None:
+            self.latency.count("no_hand_pose")
+            self.set_health("tactile", ma.STALE, "no joint state near the tactile stamp (hand pose unknown)")
+            return
+        for i, (hand, m) in enumerate(zip(self.hands, matched)):
             t_c = time.perf_counter()
-            z = self._compress_hand(i, stack, jt[1][sl], t)
+            z = self._compress_hand(i, m.item, jt[1][i * n_h:(i + 1) * n_h], m.t_ns)
             compute_ms = (time.perf_counter() - t_c) * 1e3
-            self.pubs[hand].publish(ma.latent_to_image(z, t, frame_id=f"tactile_latent_{hand}"))
+            self.pubs[hand].publish(ma.latent_to_image(z, m.t_ns, frame_id=f"tactile_latent_{hand}"))
             timing = ma.make_status(f"dextacwam/compressor_node/{hand}", ma.OK, "latent timing",
                                     {"compute_ms": f"{compute_ms:.3f}"})
-            self.pub_timing[hand].publish(ma.make_diagnostic_array([timing], t))
-            with self._lock:
-                self._done_stamp[hand] = t
+            self.pub_timing[hand].publish(ma.make_diagnostic_array([timing], m.t_ns))
             self.latency.record("compress_compute_ms", compute_ms)
-            self.latency.record("tactile_to_latent_ms", (self.now_ns() - t) / 1e6)
-            self.set_health(hand, ma.OK, "compressing")
+            self.latency.record("tactile_to_latent_ms", (self.now_ns() - m.t_ns) / 1e6)
+        with self._lock:
+            self._done_stamp = t_pair
+        self.set_health("tactile", ma.OK, "compressing")
+
+    def _check_future_shortcut(self) -> bool:
+        """At deployment the future clip is the current frame repeated 9 times. Through a causal VAE
+        (replicate time padding, time-local ops) a constant clip encodes to the single-frame latent
+        in every slot, so the 9-frame encode can be replaced by a copy. Verified here, on the loaded
+        weights, against the real 9-frame encode; used only if it matches."""
+        import torch
+
+        h, w = self.layout.image_hw
+        g = torch.Generator().manual_seed(0)
+        frames = torch.randint(0, 256, (len(self.layout.fingers), h, w), dtype=torch.uint8, generator=g)
+        with torch.inference_mode():
+            clip = self.model.encode_tactile_future(frames)
+            one = self.model.encode_tactile_frames(frames[None])[0]
+        err = float((clip - one.expand_as(clip)).abs().max())
+        scale = float(clip.abs().max()) + 1e-12
+        ok = err <= 1e-4 * max(1.0, scale)
+        self.get_logger().info(f"future tactile clip = repeated frame encoding: max error {err:.2e} "
+                               f"({'using the shortcut' if ok else 'NOT equal: encoding the 9-frame clip'})")
+        return ok
 
     def _compress_hand(self, hand_index: int, stack: np.ndarray, q_hand: np.ndarray, t_ns: int | None) -> np.ndarray:
         import torch
@@ -208,7 +225,10 @@ class CompressorNode(StackNode):
                 mem = [z_now] * 4
             else:
                 mem = self.memory[self.hands[hand_index]].update(t_ns, z_now)
-            future = self.model.encode_tactile_future(frames)                    # [5, C, 2, h, w]
+            if self.future_from_frame:
+                future = z_now.expand(-1, -1, self.t_lat - len(mem), -1, -1)     # [5, C, 2, h, w], exact (checked)
+            else:
+                future = self.model.encode_tactile_future(frames)                # [5, C, 2, h, w]
             fingers = torch.cat(list(mem) + [future], dim=2)                     # [5, C, T_lat, h, w]
             pose = torch.from_numpy(((q_hand - self.pose_mean) / self.pose_std).astype(np.float32))
             z = self.model.compress(hand_index, fingers, pose)                   # [C, T_lat, h, w]
@@ -220,7 +240,7 @@ class CompressorNode(StackNode):
     def on_shutdown(self) -> None:
         self._stop.set()
         self._requested.set()
-        self._worker.join(timeout=3.0)
+        self._worker.join(timeout=1.0)  # runner leaves anyway if it is inside a long model call
 
 
 def main(args: list[str] | None = None) -> int:

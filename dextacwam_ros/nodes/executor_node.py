@@ -10,6 +10,8 @@ inference node used to build the state, so T_abs = T_anchor . T_rel uses ONE anc
 
 from __future__ import annotations
 
+import os
+import sys
 import threading
 import time
 from typing import Any
@@ -57,8 +59,10 @@ class ExecutorNode(StackNode):
             "from step 0 on arrival (the authors' synchronous client, for comparison only)")
         self.pose_max_gap_s = self.declare("pose_max_gap_s", 0.1, "max gap between EE pose samples for the anchor")
         self.error_after_s = self.declare("error_after_s", 0.2, "holding without a valid chunk this long after playing is ERROR")
+        self.pose_history_s = self.declare("pose_history_s", 5.0, "measured EE poses kept for anchor lookup, s")
+        self.tick_priority = self.declare("tick_priority", 50, "SCHED_FIFO priority of the tick thread (0: normal scheduling)")
         self.exec = ChunkExecutor(lay, self.params)
-        self.poses = {h: PoseHistory() for h in lay.hands}
+        self.poses = {h: PoseHistory(max_age_ns=int(self.pose_history_s * 1e9)) for h in lay.hands}
         self._lock = threading.Lock()
         self._pending: dict[int, dict[str, Any]] = {}
         self._chunk_received: dict[int, int] = {}
@@ -157,7 +161,20 @@ class ExecutorNode(StackNode):
         self.set_health("chunks", ma.WARN, f"chunk refused ({reason}): {detail}")
 
     # -- tick loop ------------------------------------------------------------------------------
+    def _raise_priority(self) -> None:
+        """Real-time scheduling for the tick thread where permitted; a short GIL switch interval so
+        the tick thread gets the interpreter back within ~0.5 ms of waking."""
+        sys.setswitchinterval(0.0005)
+        if self.tick_priority <= 0:
+            return
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(self.tick_priority)))  # this thread only
+            self.get_logger().info(f"tick thread: SCHED_FIFO priority {self.tick_priority}")
+        except (PermissionError, OSError, AttributeError) as exc:
+            self.get_logger().warning(f"tick thread: no real-time priority ({exc}); jitter may be higher")
+
     def _loop(self) -> None:
+        self._raise_priority()
         period = self.layout.period_ns
         sched = PeriodicSchedule(period, self.now_ns())
         while not self._stop.is_set():
@@ -181,7 +198,9 @@ class ExecutorNode(StackNode):
             self._account(cmd, t_tick)
 
     def _publish(self, cmd: Any, t_tick: int) -> None:
-        if not cmd.has_command:
+        # Nothing is commanded before the first valid chunk: the robot is not driven by the stack
+        # until the policy has produced something (afterwards a hold repeats the last command).
+        if not cmd.has_command or cmd.status in (ExecStatus.NOT_READY, ExecStatus.HOLDING_NO_CHUNK):
             return
         lay = self.layout
         for h in lay.hands:

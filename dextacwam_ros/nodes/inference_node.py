@@ -30,11 +30,11 @@ from dextacwam_ros.core.errors import ChunkRejected
 from dextacwam_ros.core.memory import MemoryWindow
 from dextacwam_ros.core.norm_table import load_norm_table
 from dextacwam_ros.core.observation import (
-    ObservationIncomplete, TimedBuffer, check_fresh, match_within, newest_pair, require_finite)
+    ObservationIncomplete, check_fresh, match_within, newest_pair, require_finite)
 from dextacwam_ros.core.pose_history import PoseHistory
 from dextacwam_ros.core.preprocess import state_vector
 from dextacwam_ros.core.scheduler import InferenceScheduler, SchedulerParams
-from dextacwam_ros.core.stamp_order import StampOrder
+from dextacwam_ros.core.sync import StampBuffer
 from dextacwam_ros.layout import params_dir
 from dextacwam_ros.nodes.common import CHUNK_QOS, SENSOR_QOS, StackNode, stamp_ns
 from dextacwam_ros.nodes.runner import run_node
@@ -72,13 +72,10 @@ class InferenceNode(StackNode):
         self.scheduler = InferenceScheduler(lay, sched)
         tol = int(self.sync_tol_s * 1e9)
         self.tol_ns = tol
-        self.cam_buf = {v: TimedBuffer[np.ndarray](90) for v in self.cameras}
-        self.cam_order = {v: StampOrder() for v in self.cameras}
-        self.latent_buf = {h: TimedBuffer[tuple[np.ndarray, int]](8) for h in lay.hands}
-        self.latent_order = {h: StampOrder() for h in lay.hands}
+        self.cam_buf = {v: StampBuffer[np.ndarray](90) for v in self.cameras}
+        self.latent_buf = {h: StampBuffer[tuple[np.ndarray, int]](8) for h in lay.hands}
         self.latent_compute_ms: dict[tuple[str, int], float] = {}
-        self.joint_buf = TimedBuffer[np.ndarray](120)
-        self.joint_order = StampOrder()
+        self.joint_buf = StampBuffer[np.ndarray](120)
         self.poses = {h: PoseHistory() for h in lay.hands}
         self.memory = MemoryWindow(slots=4, commit_period_ns=lay.chunk_len * lay.period_ns)
         self._lock = threading.Lock()
@@ -149,6 +146,8 @@ class InferenceNode(StackNode):
         h, w = self.layout.image_hw
         frames = torch.zeros(len(self.cameras), h, w, 3, dtype=torch.uint8)
         for _ in range(max(1, int(self.warmup_runs))):
+            if self._stop.is_set():
+                return
             t0 = time.perf_counter()
             z = self.model.encode_visual(frames)
             mem = z.repeat(1, 1, 4, 1, 1)
@@ -160,49 +159,41 @@ class InferenceNode(StackNode):
         self.latency.record("warmup_chunk_ms", (time.perf_counter() - t0) * 1e3)
 
     # -- subscriptions --------------------------------------------------------------------------
-    def _check_order(self, order: StampOrder, t_ns: int, stream: str, on_restart: Any = None) -> bool:
-        v = order.check(t_ns)
+    def _push(self, buf: StampBuffer[Any], t_ns: int, item: Any, stream: str) -> None:
+        """Buffer by stamp; duplicates / out-of-order are refused and counted, a restart resets."""
+        v = buf.push(t_ns, item)
         if v == "restart":
             self.latency.count(f"{stream}.source_restarts")
-            if on_restart is not None:
-                on_restart()
-            return True
-        if v != "ok":
+        elif v != "ok":
             self.latency.count(f"{stream}.rejected_{v}")
-            return False
-        return True
 
     def _on_vision(self, view: str, msg: Image) -> None:
         t = stamp_ns(msg.header.stamp)
+        try:
+            rgb = ma.image_to_array(msg)
+            if rgb.shape != (*self.layout.image_hw, 3) or msg.encoding != "rgb8":
+                raise ma.ImageFormatError(f"{view}: expected rgb8 {self.layout.image_hw}, got {msg.encoding} {rgb.shape}")
+        except ma.ImageFormatError as exc:
+            self.latency.count(f"{view}.rejected_bad_image")
+            self.set_health(f"input/{view}", ma.ERROR, str(exc))
+            return
         with self._lock:
-            if not self._check_order(self.cam_order[view], t, view, self.cam_buf[view].clear):
-                return
-            try:
-                rgb = ma.image_to_array(msg)
-                if rgb.shape != (*self.layout.image_hw, 3) or msg.encoding != "rgb8":
-                    raise ma.ImageFormatError(f"{view}: expected rgb8 {self.layout.image_hw}, got {msg.encoding} {rgb.shape}")
-            except ma.ImageFormatError as exc:
-                self.latency.count(f"{view}.rejected_bad_image")
-                self.set_health(f"input/{view}", ma.ERROR, str(exc))
-                return
-            self.cam_buf[view].add(t, rgb)
+            self._push(self.cam_buf[view], t, rgb, view)
 
     def _on_latent(self, hand: str, msg: Image) -> None:
         t = stamp_ns(msg.header.stamp)
         recv = self.now_ns()
+        if not self.ready:
+            return
+        try:
+            z = ma.image_to_latent(msg, int(self.cfg.t_lat))
+            require_finite(f"tactile_latent/{hand}", z)
+        except (ma.MsgAdapterError, ObservationIncomplete) as exc:
+            self.latency.count(f"latent_{hand}.rejected")
+            self.set_health(f"input/latent_{hand}", ma.ERROR, str(exc))
+            return
         with self._lock:
-            if not self._check_order(self.latent_order[hand], t, f"latent_{hand}", self.latent_buf[hand].clear):
-                return
-            try:
-                if not self.ready:
-                    return
-                z = ma.image_to_latent(msg, int(self.cfg.t_lat))
-                require_finite(f"tactile_latent/{hand}", z)
-            except (ma.ImageFormatError, ObservationIncomplete) as exc:
-                self.latency.count(f"latent_{hand}.rejected")
-                self.set_health(f"input/latent_{hand}", ma.ERROR, str(exc))
-                return
-            self.latent_buf[hand].add(t, (z, recv))
+            self._push(self.latent_buf[hand], t, (z, recv), f"latent_{hand}")
         self._wake.set()
 
     def _on_latent_timing(self, hand: str, msg: DiagnosticArray) -> None:
@@ -223,8 +214,7 @@ class InferenceNode(StackNode):
             self.set_health("input/joint_states", ma.ERROR, str(exc))
             return
         with self._lock:
-            if self._check_order(self.joint_order, t, "joint_states", self.joint_buf.clear):
-                self.joint_buf.add(t, q)
+            self._push(self.joint_buf, t, q, "joint_states")
 
     def _on_pose(self, hand: str, msg: PoseStamped) -> None:
         try:
@@ -273,6 +263,8 @@ class InferenceNode(StackNode):
         try:
             self._load_model()
             self._warm_up()
+            if self._stop.is_set():
+                return
         except Exception as exc:  # noqa: BLE001 - reported, node stays up and says why
             self.set_health("model", ma.ERROR, f"failed to load: {exc}")
             self.get_logger().error(f"model load failed: {exc!r}")
@@ -393,7 +385,7 @@ class InferenceNode(StackNode):
     def on_shutdown(self) -> None:
         self._stop.set()
         self._wake.set()
-        self._worker.join(timeout=3.0)
+        self._worker.join(timeout=1.0)  # runner leaves anyway if it is inside a long model call
 
 
 def main(args: list[str] | None = None) -> int:

@@ -94,6 +94,8 @@ class MonitorNode(StackNode):
             qos = DIAG_QOS if cls is DiagnosticArray else (CHUNK_QOS if "action_chunk" in topic else COMMAND_QOS)
             self.create_subscription(cls, topic, lambda raw, topic=topic, cls=cls: self._on_raw(topic, cls, raw), qos, raw=True)
         self.create_timer(2.0, self.write_report)
+        self.get_logger().info(f"monitoring {len(topics)} topics; report: {self.report_path or '-'}; "
+                               f"recording: {self.record_path or '-'}")
 
     def _open_writer(self) -> None:
         from dextacwam_ros.bagio import BagWriter
@@ -177,11 +179,11 @@ class MonitorNode(StackNode):
                 "commands": n,
                 "command_span_s": round(span, 3),
                 "command_rate_hz": round((n - 1) / span, 3) if span > 0 else 0.0,
-                "command_period_ms.p50": _r(self.cmd_period.p50()),
-                "command_period_ms.p99": _r(self.cmd_period.p99()),
+                "command_period_ms.p50": _r(self.cmd_period.p50),
+                "command_period_ms.p99": _r(self.cmd_period.p99),
                 "chunks_received": self.chunks,
-                "chunk_period_ms.p50": _r(self.chunk_period.p50()),
-                "chunk_period_ms.max": _r(self.chunk_period.max()),
+                "chunk_period_ms.p50": _r(self.chunk_period.p50),
+                "chunk_period_ms.max": _r(self.chunk_period.max),
                 "max_step_trans_m": round(self.max_step["trans_m"], 6),
                 "max_step_rot_rad": round(self.max_step["rot_rad"], 6),
                 "max_step_hand_rad": round(self.max_step["hand_rad"], 6),

@@ -7,6 +7,7 @@ thread still alive at interpreter exit aborts with "terminate called without an 
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import threading
@@ -62,7 +63,15 @@ def run_node(factory: Callable[[], Any], args: Sequence[str] | None = None, thre
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+    rc = 0
     if spin_error:
         print(f"spin failed: {spin_error[0]!r}", file=sys.stderr)
-        return 1
-    return 0
+        rc = 1
+    busy = [t.name for t in threading.enumerate() if t is not threading.current_thread() and t.is_alive() and not t.daemon]
+    if busy:
+        # A worker still inside a long torch call (e.g. stopped during model warm-up): ROS is already
+        # shut down cleanly, so leave without waiting for it instead of blowing the stop deadline.
+        print(f"[runner] exiting with worker thread(s) still busy: {busy}", file=sys.stderr, flush=True)
+        sys.stdout.flush()
+        os._exit(rc)
+    return rc

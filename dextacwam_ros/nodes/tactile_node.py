@@ -30,7 +30,7 @@ class TactileNode(StackNode):
         super().__init__("tactile_node")
         lay = self.layout
         p = self.declare
-        self.transport = p("transport", "raw", "'raw' (mono8 Image) or 'compressed' (CompressedImage)")
+        self.transport = p("transport", "auto", "'raw' (mono8 Image), 'compressed' (CompressedImage) or 'auto' (both)")
         self.sync_tol_s = p("finger_sync_tol_s", 0.016, "max stamp spread of the five fingers of one published stack")
         health = FingerHealthParams(
             max_fill=p("health.max_fill", 5, "blank frames inside a live stream filled with the last good frame"),
@@ -39,19 +39,20 @@ class TactileNode(StackNode):
             frozen_frames=p("health.frozen_frames", 30, "identical consecutive frames -> FROZEN (0: off)"),
             stale_timeout_ns=int(p("health.stale_timeout_s", 0.25, "no frame for this long -> STALE") * 1e9),
         )
-        if self.transport not in ("raw", "compressed"):
-            raise ValueError(f"tactile_node: transport must be 'raw' or 'compressed', got {self.transport!r}")
+        if self.transport not in ("raw", "compressed", "auto"):
+            raise ValueError(f"tactile_node: transport must be 'raw', 'compressed' or 'auto', got {self.transport!r}")
         self.hands = list(lay.hands)
         self.health = {h: HandHealth(lay.fingers, health) for h in self.hands}
         self.assembler = {h: HandAssembler[Any](lay.fingers, capacity=6) for h in self.hands}
         self.last_pub_ns: dict[str, int] = {h: -1 for h in self.hands}
         self._lock = threading.Lock()
         self.pubs = {h: self.create_publisher(Image, lay.topic("tactile", hand=h), SENSOR_QOS) for h in self.hands}
-        msg_type = Image if self.transport == "raw" else CompressedImage
         for (h, f), topic in lay.tactile_topics().items():
-            if self.transport == "compressed":
-                topic = f"{topic}/compressed"
-            self.create_subscription(msg_type, topic, lambda m, h=h, f=f: self._on_finger(h, f, m), SENSOR_QOS)
+            if self.transport in ("raw", "auto"):
+                self.create_subscription(Image, topic, lambda m, h=h, f=f: self._on_finger(h, f, m), SENSOR_QOS)
+            if self.transport in ("compressed", "auto"):
+                self.create_subscription(CompressedImage, lay.topic("tactile_compressed", hand=h, finger=f),
+                                         lambda m, h=h, f=f: self._on_finger(h, f, m), SENSOR_QOS)
         self.create_timer(0.25, self._report)
 
     def _on_finger(self, hand: str, finger: str, msg: Image | CompressedImage) -> None:
