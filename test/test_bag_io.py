@@ -218,3 +218,17 @@ def test_not_a_bag_and_bad_metadata(tmp_path):
         open_bag(tmp_path / "nothing_here")
     with open_bag(DEMO) as bag, pytest.raises(BagFormatError, match=r"no topics \['/nope'\]"):
         next(bag.messages(["/nope"]))
+
+
+def test_inspect_cli_checks_a_bag_against_the_stack_inputs(tmp_path, capsys):
+    from dextacwam_ros.bagio.__main__ import main
+
+    assert main([str(DEMO)]) == 0
+    out = capsys.readouterr().out
+    assert "MISSING" not in out and "58/58 layout joints present" in out
+    with BagWriter(tmp_path / "partial") as w:
+        w.write("/joint_states", ma.vector_to_joint_state(["elbow"], [0.1], 0, types=TS), 0)
+    assert main([str(tmp_path / "partial")]) == 1
+    out = capsys.readouterr().out
+    assert "MISSING camera head" in out and "1 layout joints" not in out and "0/58 layout joints present" in out
+    assert main([str(tmp_path / "nope")]) == 2

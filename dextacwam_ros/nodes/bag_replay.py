@@ -8,10 +8,12 @@ from __future__ import annotations
 import json
 import sys
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
@@ -56,6 +58,7 @@ class BagReplayNode(Node):
         self.start_delay_s = float(p("start_delay_s", 1.0, "wait this long for discovery before the first message"))
         self.report_path = str(p("report_path", "", "write the lateness report as JSON here (optional)"))
         self.late_threshold_ms = float(p("late_threshold_ms", 5.0, "lateness counted as late in the report"))
+        self.drain_timeout_s = float(p("drain_timeout_s", 2.0, "at the end, wait this long for subscribers to acknowledge"))
         layout_file = str(p("layout_file", "", "layout YAML (for the recording rate)"))
         lay = load_layout(layout_file or None)
         self.player = Player(bag, cfg, lay.period_ns, self._publish)
@@ -82,6 +85,15 @@ class BagReplayNode(Node):
     def _param(self, name: str, default: Any, description: str) -> Any:
         self.declare_parameter(name, default, ParameterDescriptor(description=description))
         return self.get_parameter(name).value
+
+    def _drain(self) -> None:
+        """Wait until subscribers acknowledged the last messages (reliable QoS), bounded by drain_timeout_s."""
+        deadline = time.monotonic() + self.drain_timeout_s
+        for pub in self._pubs.values():
+            left = deadline - time.monotonic()
+            if left <= 0 or not pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
+                self.get_logger().warning("not every subscriber acknowledged the last messages in time")
+                return
 
     def _publish(self, topic: str, data: bytes) -> None:
         self._pubs[topic].publish(data)  # serialized CDR goes out as is
@@ -111,6 +123,7 @@ class BagReplayNode(Node):
             if self.player.stop_event.wait(self.start_delay_s):
                 return
             stats = self.player.run(on_progress=self._on_progress, progress_period_s=self.progress_period_s, on_loop=self._on_loop)
+            self._drain()
             self.get_logger().info(f"replay done ({self.player.loops_done} loop(s)): {stats.format(self.late_threshold_ms)}")
             if self.report_path:
                 report = {**stats.summary(self.late_threshold_ms), "rate": self.cfg.rate,

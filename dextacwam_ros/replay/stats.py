@@ -24,11 +24,13 @@ class LatenessStats:
         return len(self.late_ns)
 
     def summary(self, threshold_ms: float = 5.0) -> dict[str, float]:
-        """count, p50/p99/max lateness (ms) and how many messages were later than threshold_ms."""
+        """count, p50/p99/max lateness (ms), median of the last 10 %, and how many were later than threshold_ms."""
         if not self.late_ns:
-            return {"count": 0, "p50_ms": 0.0, "p99_ms": 0.0, "max_ms": 0.0, "over_threshold": 0, "threshold_ms": threshold_ms}
+            return {"count": 0, "p50_ms": 0.0, "p99_ms": 0.0, "max_ms": 0.0, "tail_p50_ms": 0.0, "over_threshold": 0,
+                    "threshold_ms": threshold_ms}
         a = np.asarray(self.late_ns, dtype=np.float64) / 1e6
         return {
+            "tail_p50_ms": float(np.median(a[-max(1, a.size // 10):])),  # last 10 %: grows if the replay falls behind
             "count": int(a.size),
             "p50_ms": float(np.percentile(a, 50)),
             "p99_ms": float(np.percentile(a, 99)),
