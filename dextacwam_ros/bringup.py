@@ -68,7 +68,10 @@ class Bringup:
         spec = stack.node(name)
         env = dict(self.env)
         threads = str(spec.torch_threads)
-        env.update(OMP_NUM_THREADS=threads, MKL_NUM_THREADS=threads, DEXTACWAM_TORCH_THREADS=threads)
+        # Several torch processes share the cores: OpenMP threads must sleep, not spin, while they wait
+        # (spinning workers of one process starve the others: 2-3x slower inference measured here).
+        env.update(OMP_NUM_THREADS=threads, MKL_NUM_THREADS=threads, DEXTACWAM_TORCH_THREADS=threads,
+                   OMP_WAIT_POLICY=env.get("OMP_WAIT_POLICY", "PASSIVE"))
         log_path = self.log_dir / f"{name}.log"
         fh = open(log_path, "wb")  # noqa: SIM115 - owned by the child for its lifetime
         proc = subprocess.Popen(self.command(spec, extra), stdout=fh, stderr=subprocess.STDOUT, env=env,

@@ -86,6 +86,7 @@ def render_launch() -> str:
         "        DeclareLaunchArgument('params_file', default_value=os.path.join(share, 'params', 'stack.yaml')),",
         "        DeclareLaunchArgument('bag', default_value='', description='bag to replay (empty: live robot)'),",
         "        SetEnvironmentVariable('FASTDDS_BUILTIN_TRANSPORTS', 'LARGE_DATA'),",
+        "        SetEnvironmentVariable('OMP_WAIT_POLICY', 'PASSIVE'),",
         "    ]",
     ]
     for s in NODES:
@@ -99,7 +100,8 @@ def render_launch() -> str:
             lines += [
                 f"    actions.append(Node(package='dextacwam_ros', executable='{s.name}', name='{s.name}',",
                 "                        parameters=[params], output='screen',",
-                f"                        additional_env={{'OMP_NUM_THREADS': '{s.torch_threads}'}}))",
+                f"                        additional_env={{'OMP_NUM_THREADS': '{s.torch_threads}', "
+                f"'DEXTACWAM_TORCH_THREADS': '{s.torch_threads}'}}))",
             ]
     lines += ["    return LaunchDescription(actions)", ""]
     return "\n".join(lines)

@@ -20,22 +20,23 @@ def generate_launch_description():
         DeclareLaunchArgument('params_file', default_value=os.path.join(share, 'params', 'stack.yaml')),
         DeclareLaunchArgument('bag', default_value='', description='bag to replay (empty: live robot)'),
         SetEnvironmentVariable('FASTDDS_BUILTIN_TRANSPORTS', 'LARGE_DATA'),
+        SetEnvironmentVariable('OMP_WAIT_POLICY', 'PASSIVE'),
     ]
     actions.append(Node(package='dextacwam_ros', executable='executor_node', name='executor_node',
                         parameters=[params], output='screen',
-                        additional_env={'OMP_NUM_THREADS': '1'}))
+                        additional_env={'OMP_NUM_THREADS': '1', 'DEXTACWAM_TORCH_THREADS': '1'}))
     actions.append(Node(package='dextacwam_ros', executable='inference_node', name='inference_node',
                         parameters=[params], output='screen',
-                        additional_env={'OMP_NUM_THREADS': '2'}))
+                        additional_env={'OMP_NUM_THREADS': '2', 'DEXTACWAM_TORCH_THREADS': '2'}))
     actions.append(Node(package='dextacwam_ros', executable='compressor_node', name='compressor_node',
                         parameters=[params], output='screen',
-                        additional_env={'OMP_NUM_THREADS': '1'}))
+                        additional_env={'OMP_NUM_THREADS': '1', 'DEXTACWAM_TORCH_THREADS': '1'}))
     actions.append(Node(package='dextacwam_ros', executable='tactile_node', name='tactile_node',
                         parameters=[params], output='screen',
-                        additional_env={'OMP_NUM_THREADS': '1'}))
+                        additional_env={'OMP_NUM_THREADS': '1', 'DEXTACWAM_TORCH_THREADS': '1'}))
     actions.append(Node(package='dextacwam_ros', executable='camera_node', name='camera_node',
                         parameters=[params], output='screen',
-                        additional_env={'OMP_NUM_THREADS': '1'}))
+                        additional_env={'OMP_NUM_THREADS': '1', 'DEXTACWAM_TORCH_THREADS': '1'}))
     actions.append(Node(package='dextacwam_ros', executable='bag_replay', name='bag_replay',
                         parameters=[params, {'bag': bag}], output='screen',
                         condition=IfCondition(PythonExpression(["'", bag, "' != ''"]))))
