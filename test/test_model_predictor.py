@@ -119,3 +119,20 @@ def test_without_kv_rmsnorm_tactile_scale_changes_action_output(tiny):
     ref = _action_out(m, c, hidden)
     scaled = _action_out(m, c, _scale_tactile(c, hidden, 1e3))
     assert (scaled - ref).abs().max() > 1e-1
+
+
+def test_bfloat16_compute_tracks_float32(tiny):
+    cfg, m32 = tiny
+    m16 = build_model(cfg, seed=0, dtype=torch.bfloat16)
+    assert m16.dtype == torch.bfloat16 and m16.vae_dtype == torch.float32
+    assert m16.world_model.transformer.proj_in.weight.dtype == torch.bfloat16
+    obs = _obs(cfg)
+    a32 = ChunkPredictor(m32, num_steps=4).predict(obs).actions
+    p16 = ChunkPredictor(m16, num_steps=4)
+    a16 = p16.predict(obs).actions
+    assert a16.dtype == np.float32 and np.isfinite(a16).all()
+    rms = float(np.sqrt(np.mean((a16 - a32) ** 2)))
+    assert rms < 0.02 * float(np.sqrt(np.mean(a32**2))), rms
+    np.testing.assert_allclose(p16.predict_uncached(obs).actions, a16, rtol=0, atol=1e-5)
+    frames = torch.randint(0, 256, (1, 192, 256, 3), dtype=torch.uint8)
+    assert torch.equal(m16.encode_visual(frames), m32.encode_visual(frames))  # the VAE stayed float32

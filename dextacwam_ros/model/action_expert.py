@@ -111,7 +111,7 @@ class ActionExpert(nn.Module):
         """noisy_actions [B, 54, A], sigma [B] in [0, 1], state [B, S] -> velocity [B, 54, A]."""
         b = noisy_actions.shape[0]
         x = torch.cat([self.state_in(state)[:, None], self.action_in(noisy_actions)], dim=1)  # [B, 1+54, D]
-        temb, emb = self.time_embed(sigma.reshape(-1).to(x.dtype) * 1000.0, batch_size=b, hidden_dtype=x.dtype)
+        temb, emb = self.time_embed(sigma.reshape(-1).float() * 1000.0, batch_size=b, hidden_dtype=x.dtype)
         temb = temb.view(b, 1, -1)
         rope = rope_1d(x.shape[1], self.heads, self.head_dim, self.cfg.action.rope_theta, x.device, x.dtype)
         for blk, (k, v) in zip(self.blocks, cache, strict=True):

@@ -1,6 +1,7 @@
 """Benchmark: chunk prediction latency (VAE, world-model pass, cached action steps), peak RSS, V=3 vs V=11.
 
-Run: python -m dextacwam_ros.model.bench [--config tiny] [--iters 20] [--threads N]
+Run: python -m dextacwam_ros.model.bench [--config tiny] [--iters 20] [--threads N] [--dtypes fp32,bf16]
+Every variant is measured interleaved (one iteration of each in turn), so ratios share the same load.
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ import os
 import platform
 import resource
 import time
+from collections.abc import Callable
 
 import numpy as np
 import torch
@@ -19,10 +21,16 @@ from dextacwam_ros.model.dextacwam import DexTacWAM, build_model
 from dextacwam_ros.model.observation import Observation
 from dextacwam_ros.model.predictor import ChunkPredictor
 
+DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16}
+
 
 def peak_rss_mib() -> float:
     """Peak resident set size of this process so far (Linux ru_maxrss is KiB)."""
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def p50(xs: list[float]) -> float:
+    return float(np.percentile(np.asarray(xs), 50))
 
 
 def pct(xs: list[float]) -> str:
@@ -30,75 +38,66 @@ def pct(xs: list[float]) -> str:
     return f"p50 {np.percentile(a, 50):7.1f} ms  p95 {np.percentile(a, 95):7.1f} ms"
 
 
-def random_obs(cfg: ModelConfig, model: DexTacWAM, frames: torch.Tensor, tactile: torch.Tensor) -> Observation:
-    """First-call observation: every memory slot holds the current frame's latent (as at deployment)."""
-    z = model.encode_visual(frames)  # [V_v, C, 1, h, w]
-    visual = z.expand(-1, -1, cfg.memory_frames, -1, -1).contiguous()
-    return Observation(visual=visual, tactile=tactile, state=torch.zeros(cfg.state_dim), task=0)
-
-
-def bench_deployment(cfg: ModelConfig, iters: int, warmup: int) -> dict[str, list[float]]:
-    """Camera encodes + chunk prediction, and the tactile compressor path (one hand), for cfg as given."""
-    model = build_model(cfg, seed=0)
+def deployment_step(cfg: ModelConfig, model: DexTacWAM) -> Callable[[], dict[str, float]]:
+    """One inference as the nodes run it: encode current camera frames, predict; and one hand's compressor path."""
     pred = ChunkPredictor(model)
     g = torch.Generator().manual_seed(0)
     hh, ww = cfg.image_hw
+    h, w = cfg.latent_hw
     frames = torch.randint(0, 256, (cfg.num_visual_views, hh, ww, 3), dtype=torch.uint8, generator=g)
     fingers = torch.randint(0, 256, (cfg.fingers_per_hand, hh, ww), dtype=torch.uint8, generator=g)
-    pose = torch.zeros(cfg.t_lat, cfg.hand_pose_dim)
-    h, w = cfg.latent_hw
+    pose = torch.zeros(cfg.hand_pose_dim)
     tactile = torch.randn(cfg.num_tactile_views, cfg.latent_channels, cfg.t_lat, h, w, generator=g)
-    out: dict[str, list[float]] = {k: [] for k in ("vae_cameras", "world_model", "action_steps", "chunk_total",
-                                                   "end_to_end", "tactile_future_encode", "compress")}
-    mem = model.encode_tactile_frames(fingers[None].expand(cfg.memory_frames, -1, -1, -1))[:, :, :, 0]
-    for i in range(warmup + iters):
+
+    def step() -> dict[str, float]:
         t0 = time.perf_counter()
-        obs = random_obs(cfg, model, frames, tactile)
+        z = model.encode_visual(frames)  # first call: every memory slot holds the current frame
+        obs = Observation(visual=z.expand(-1, -1, cfg.memory_frames, -1, -1).contiguous(), tactile=tactile,
+                          state=torch.zeros(cfg.state_dim), task=0)
         t1 = time.perf_counter()
         res = pred.predict(obs)
         t2 = time.perf_counter()
-        fut = model.encode_tactile_future(fingers)
+        mem = model.encode_tactile_frames(fingers[None])[0]  # [5, C, 1, h, w]
+        fut = model.encode_tactile_future(fingers)  # [5, C, 2, h, w]: the 9-frame clip
         t3 = time.perf_counter()
-        model.compress(0, torch.cat([mem.permute(1, 2, 0, 3, 4), fut], dim=2), pose)
+        model.compress(0, torch.cat([mem.expand(-1, -1, cfg.memory_frames, -1, -1), fut], dim=2), pose)
         t4 = time.perf_counter()
-        if i >= warmup:
-            out["vae_cameras"].append((t1 - t0) * 1e3)
-            out["world_model"].append(res.timings_ms["world_model"])
-            out["action_steps"].append(res.timings_ms["action_steps"])
-            out["chunk_total"].append(res.timings_ms["total"])
-            out["end_to_end"].append((t2 - t0) * 1e3)
-            out["tactile_future_encode"].append((t3 - t2) * 1e3)
-            out["compress"].append((t4 - t3) * 1e3)
-    return out
+        return {
+            "vae_cameras": (t1 - t0) * 1e3,
+            "world_model": res.timings_ms["world_model"],
+            "action_steps": res.timings_ms["action_steps"],
+            "chunk_total": res.timings_ms["total"],
+            "end_to_end (vae + chunk)": (t2 - t0) * 1e3,
+            "hand: vae frame + 9-frame clip": (t3 - t2) * 1e3,
+            "hand: compress": (t4 - t3) * 1e3,
+        }
+
+    return step
 
 
-def bench_views(cfg: ModelConfig, iters: int, warmup: int) -> dict[str, dict[str, list[float]]]:
-    """V=3 (head + 2 hand latents, 864 tokens) vs V=11 (head + 10 fingertips, 3168), interleaved in one run."""
-    variants = {
-        "V=3": cfg.replace(num_visual_views=1, tactile_mode="compressed"),
-        "V=11": cfg.replace(num_visual_views=1, tactile_mode="uncompressed"),
-    }
-    runs = {}
-    for name, c in variants.items():
-        m = build_model(c, seed=0)
-        g = torch.Generator().manual_seed(0)
-        h, w = c.latent_hw
-        obs = Observation(
-            visual=torch.randn(1, c.latent_channels, c.memory_frames, h, w, generator=g),
-            tactile=torch.randn(c.num_tactile_views, c.latent_channels, c.t_lat, h, w, generator=g),
-            state=torch.zeros(c.state_dim),
-            task=0,
-        )
-        runs[name] = (ChunkPredictor(m), obs, c.num_views * c.tokens_per_view)
-    out: dict[str, dict[str, list[float]]] = {n: {"world_model": [], "action_steps": [], "total": []} for n in runs}
+def views_step(c: ModelConfig, dtype: torch.dtype) -> Callable[[], dict[str, float]]:
+    """Chunk prediction only (DiT pass + cached action steps) for config c."""
+    pred = ChunkPredictor(build_model(c, seed=0, dtype=dtype))
+    g = torch.Generator().manual_seed(0)
+    h, w = c.latent_hw
+    obs = Observation(
+        visual=torch.randn(c.num_visual_views, c.latent_channels, c.memory_frames, h, w, generator=g),
+        tactile=torch.randn(c.num_tactile_views, c.latent_channels, c.t_lat, h, w, generator=g),
+        state=torch.zeros(c.state_dim),
+        task=0,
+    )
+    return lambda: pred.predict(obs).timings_ms
+
+
+def run_interleaved(steps: dict[str, Callable[[], dict[str, float]]], iters: int, warmup: int):
+    """Run one iteration of every variant in turn; collect per-variant lists of each timing."""
+    out: dict[str, dict[str, list[float]]] = {n: {} for n in steps}
     for i in range(warmup + iters):
-        for name, (pred, obs, _) in runs.items():
-            r = pred.predict(obs)
+        for name, step in steps.items():
+            t = step()
             if i >= warmup:
-                for k in out[name]:
-                    out[name][k].append(r.timings_ms[k])
-    for name, (_, _, tokens) in runs.items():
-        out[name]["tokens"] = [float(tokens)]
+                for k, v in t.items():
+                    out[name].setdefault(k, []).append(v)
     return out
 
 
@@ -108,30 +107,44 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--iters", type=int, default=20)
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--threads", type=int, default=0, help="torch.set_num_threads (0 = leave default)")
+    ap.add_argument("--dtypes", default="fp32,bf16", help="compute dtypes to measure, comma-separated")
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
+    dnames = args.dtypes.split(",")
     cfg = load_model_config(args.config)
     print(f"config {cfg.name}; torch {torch.__version__}; threads {torch.get_num_threads()}; "
           f"cpu {platform.processor() or platform.machine()} x{os.cpu_count()}; load avg {os.getloadavg()}")
-    print(f"iters {args.iters} (+{args.warmup} warm-up); action steps {cfg.inference.num_steps}")
+    print(f"iters {args.iters} (+{args.warmup} warm-up), variants interleaved; action steps {cfg.inference.num_steps}")
 
-    dep = bench_deployment(cfg, args.iters, args.warmup)
+    dep = run_interleaved(
+        {d: deployment_step(cfg, build_model(cfg, seed=0, dtype=DTYPES[d])) for d in dnames}, args.iters, args.warmup
+    )
     print(f"\n[deployment] {cfg.num_visual_views} cameras + {cfg.num_tactile_views} hand latents "
-          f"(V={cfg.num_views}, {cfg.num_views * cfg.tokens_per_view} tokens)")
-    for k, xs in dep.items():
-        print(f"  {k:22s} {pct(xs)}")
-    print(f"  peak RSS so far        {peak_rss_mib():7.0f} MiB")
+          f"(V={cfg.num_views}, {cfg.num_views * cfg.tokens_per_view} tokens); VAE always fp32")
+    for d in dnames:
+        print(f" compute {d}:")
+        for k, xs in dep[d].items():
+            print(f"  {k:32s} {pct(xs)}")
+    print(f"  peak RSS so far                  {peak_rss_mib():7.0f} MiB")
 
-    views = bench_views(cfg, args.iters, args.warmup)
-    print("\n[compression] same run, interleaved, head camera only")
+    variants = {}
+    for d in dnames:
+        for vname, c in (("V=3", cfg.replace(num_visual_views=1, tactile_mode="compressed")),
+                         ("V=11", cfg.replace(num_visual_views=1, tactile_mode="uncompressed"))):
+            variants[f"{d} {vname} ({c.num_views * c.tokens_per_view} tokens)"] = views_step(c, DTYPES[d])
+    views = run_interleaved(variants, args.iters, args.warmup)
+    print("\n[compression] head camera + 2 hand latents (V=3) vs head + 10 fingertips (V=11), chunk prediction only")
     for name, d in views.items():
-        print(f"  {name:5s} ({int(d['tokens'][0])} tokens) world_model {pct(d['world_model'])} | "
-              f"action_steps {pct(d['action_steps'])} | total {pct(d['total'])}")
-    r = np.percentile(views["V=11"]["total"], 50) / np.percentile(views["V=3"]["total"], 50)
-    rw = np.percentile(views["V=11"]["world_model"], 50) / np.percentile(views["V=3"]["world_model"], 50)
-    print(f"  ratio V=11 / V=3 p50: total {r:.2f}x, world-model pass {rw:.2f}x (paper, RTX 4090 bf16: 1.29x)")
-    print(f"  peak RSS (whole run)   {peak_rss_mib():7.0f} MiB")
+        print(f"  {name:24s} world_model {pct(d['world_model'])} | action_steps {pct(d['action_steps'])} | "
+              f"total {pct(d['total'])}")
+    names = list(views)
+    for i in range(0, len(names), 2):
+        a, b = views[names[i]], views[names[i + 1]]
+        print(f"  {names[i].split()[0]}: ratio V=11 / V=3 p50 total {p50(b['total']) / p50(a['total']):.2f}x, "
+              f"world-model pass {p50(b['world_model']) / p50(a['world_model']):.2f}x (paper, RTX 4090 bf16: 1.29x)")
+    print(f"  peak RSS (whole run)             {peak_rss_mib():7.0f} MiB")
+    print(f"load avg at the end {os.getloadavg()}")
 
 
 if __name__ == "__main__":

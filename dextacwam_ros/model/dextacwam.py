@@ -38,7 +38,21 @@ class DexTacWAM(nn.Module):
 
     @property
     def dtype(self) -> torch.dtype:
+        """Compute dtype of the compressor, world model and action expert."""
         return self.action_expert.proj_out.weight.dtype
+
+    @property
+    def vae_dtype(self) -> torch.dtype:
+        return self.gray_to_rgb.proj.weight.dtype
+
+    def set_compute_dtype(self, dtype: torch.dtype, vae_dtype: torch.dtype | None = None) -> DexTacWAM:
+        """Cast compressor, world model and action expert to dtype; the VAE (+ adapter) to vae_dtype."""
+        for part in (self.compressor, self.world_model, self.action_expert):
+            part.to(dtype)
+        if vae_dtype is not None:
+            self.vae.to(vae_dtype)
+            self.gray_to_rgb.to(vae_dtype)
+        return self
 
     def train(self, mode: bool = True) -> DexTacWAM:
         super().train(mode)
@@ -51,7 +65,7 @@ class DexTacWAM(nn.Module):
         """RGB uint8 [N, H, W, 3] -> latents [N, C, 1, h, w]; one frame = one latent slot."""
         hh, ww = self.cfg.image_hw
         frames_u8 = as_uint8_tensor("frames_u8", frames_u8, (-1, hh, ww, 3))
-        x = _to_unit(frames_u8, self.device, self.dtype).permute(0, 3, 1, 2)[:, :, None]
+        x = _to_unit(frames_u8, self.device, self.vae_dtype).permute(0, 3, 1, 2)[:, :, None]
         return encode_mode(self.vae, x)
 
     @torch.no_grad()
@@ -61,7 +75,7 @@ class DexTacWAM(nn.Module):
         nf = self.cfg.fingers_per_hand
         fing_u8 = as_uint8_tensor("fing_u8", fing_u8, (-1, nf, hh, ww))
         n = fing_u8.shape[0]
-        rgb = self.gray_to_rgb(_to_unit(fing_u8, self.device, self.dtype).reshape(n * nf, 1, hh, ww))
+        rgb = self.gray_to_rgb(_to_unit(fing_u8, self.device, self.vae_dtype).reshape(n * nf, 1, hh, ww))
         z = encode_mode(self.vae, rgb[:, :, None])
         return z.reshape(n, nf, *z.shape[1:])
 
@@ -71,7 +85,7 @@ class DexTacWAM(nn.Module):
         hh, ww = self.cfg.image_hw
         nf = self.cfg.fingers_per_hand
         fing_u8 = as_uint8_tensor("fing_u8", fing_u8, (nf, hh, ww))
-        rgb = self.gray_to_rgb(_to_unit(fing_u8, self.device, self.dtype)[:, None])  # [5, 3, H, W]
+        rgb = self.gray_to_rgb(_to_unit(fing_u8, self.device, self.vae_dtype)[:, None])  # [5, 3, H, W]
         clip = rgb[:, :, None].expand(nf, 3, self.cfg.video_chunk_frames, hh, ww)
         return encode_mode(self.vae, clip.contiguous())
 
@@ -96,7 +110,7 @@ class DexTacWAM(nn.Module):
             pose = as_float_tensor("hand_pose", hp, (t, p) if hp.dim() == 2 else (p,))
             pose = pose.to(self.device, self.dtype)[None]
         out = self.compressor(z.to(self.device, self.dtype)[None], hand, pose)
-        return out[0]
+        return out[0].to(z.dtype)
 
     # ---- world-model inputs -------------------------------------------------------------------------
     def task_tokens(self, task: int | torch.Tensor | list, batch: int = 1) -> torch.Tensor:
@@ -137,8 +151,8 @@ class DexTacWAM(nn.Module):
             noised_views[vv:] = False
             future = torch.where(noised_views.view(1, v, 1, 1, 1, 1), future, clean[:, :, :, tm:])
         latents = torch.cat([memory, future], dim=3)
-        ts = torch.zeros(b, v, cfg.t_lat, device=clean.device, dtype=clean.dtype)
-        ts[:, :, tm:] = sig.view(b, 1, 1) * 1000.0 * noised_views.view(1, v, 1).to(clean.dtype)
+        ts = torch.zeros(b, v, cfg.t_lat, device=clean.device, dtype=torch.float32)
+        ts[:, :, tm:] = sig.view(b, 1, 1).float() * 1000.0 * noised_views.view(1, v, 1).float()
         return latents, ts
 
     def observation_latents(self, visual_memory: torch.Tensor, tactile: torch.Tensor) -> torch.Tensor:
@@ -148,8 +162,18 @@ class DexTacWAM(nn.Module):
         return torch.cat([torch.cat([visual_memory, pad], dim=3), tactile], dim=1)
 
 
-def build_model(cfg: ModelConfig, seed: int = 0, device: str | torch.device = "cpu") -> DexTacWAM:
-    """Build DexTacWAM deterministically from cfg (eval mode); device="meta" allocates nothing."""
+def build_model(
+    cfg: ModelConfig,
+    seed: int = 0,
+    device: str | torch.device = "cpu",
+    dtype: torch.dtype | None = None,
+    vae_dtype: torch.dtype | None = None,
+) -> DexTacWAM:
+    """Build DexTacWAM deterministically from cfg (eval mode); device="meta" allocates nothing.
+
+    dtype (e.g. torch.bfloat16) casts the compressor, world model and action expert after the
+    seeded fp32 init; vae_dtype does the same for the frozen VAE (default: left in float32).
+    """
     dev = torch.device(device)
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
@@ -158,4 +182,6 @@ def build_model(cfg: ModelConfig, seed: int = 0, device: str | torch.device = "c
                 model = DexTacWAM(cfg)
         else:
             model = DexTacWAM(cfg).to(dev)
+    if dtype is not None or vae_dtype is not None:
+        model.set_compute_dtype(dtype or model.dtype, vae_dtype)
     return model.eval()

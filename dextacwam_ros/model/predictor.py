@@ -56,7 +56,8 @@ class ChunkPredictor:
         fut = torch.randn(1, cfg.num_views, cfg.latent_channels, cfg.t_future, h, w, generator=gen)
         act = torch.randn(1, cfg.action_chunk, cfg.action_dim, generator=gen)
         clean = m.observation_latents(o.visual.to(dev, dt)[None], o.tactile.to(dev, dt)[None])
-        return clean, fut.to(dev, dt), act.to(dev, dt), o.state.to(dev, dt)[None], m.task_tokens(o.task)
+        # The action sample x is integrated in float32 whatever the compute dtype.
+        return clean, fut.to(dev, dt), act.to(dev), o.state.to(dev, dt)[None], m.task_tokens(o.task)
 
     def _world_model_cache(self, clean, fut, text):
         m = self.model
@@ -66,10 +67,11 @@ class ChunkPredictor:
         return m.action_expert.build_cache(hidden, n_visual)
 
     def _euler(self, x, state, cache, i: int):
+        """One flow-matching Euler step x <- x + (sigma_{i+1} - sigma_i) * v(x, sigma_i); x stays float32."""
         s, s_next = float(self.sigmas[i]), float(self.sigmas[i + 1])
-        sigma = torch.full((x.shape[0],), s, device=x.device, dtype=x.dtype)
-        v = self.model.action_expert(x, sigma, state, cache)
-        return x + (s_next - s) * v
+        sigma = torch.full((x.shape[0],), s, device=x.device, dtype=torch.float32)
+        v = self.model.action_expert(x.to(state.dtype), sigma, state, cache)
+        return x + (s_next - s) * v.float()
 
     @torch.no_grad()
     def predict(self, obs: Observation, seed: int | None = None) -> ChunkResult:

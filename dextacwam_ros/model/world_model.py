@@ -60,7 +60,7 @@ class VisuoTactileWorldModel(nn.Module):
         x = tr.proj_in(x) + self.view_embed[:v].repeat(b, 1)[:, None]
 
         # adaLN with per-token timesteps: embed the B*V*T slot timesteps once, spread over the h*w cells.
-        temb, emb = tr.time_embed(timestep.reshape(-1).to(x.dtype), batch_size=b * v * t, hidden_dtype=x.dtype)
+        temb, emb = tr.time_embed(timestep.reshape(-1).float(), batch_size=b * v * t, hidden_dtype=x.dtype)
         temb = temb.view(b, v, t, 6 * dim) + self.view_adaln[:v].view(1, v, 1, 6 * dim)
         temb = temb.view(b * v, t, 1, 6 * dim).expand(b * v, t, h * w, 6 * dim).reshape(b * v, n_tok, 6 * dim)
         emb = emb.view(b * v, t, 1, dim).expand(b * v, t, h * w, dim).reshape(b * v, n_tok, dim)
