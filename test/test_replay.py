@@ -74,7 +74,7 @@ def test_config_validation_and_qos():
         ReplayConfig(topics=("/x",), remap={"/y": "/q"}).select(bag)
     with pytest.raises(ReplayConfigError, match="sends several topics to"):
         ReplayConfig(remap={"/x": "/y"}).select(bag)
-    assert qos_for("/cameras/head/image_raw", "sensor_msgs/msg/Image").depth == 5
+    assert qos_for("/cameras/head/image_raw", "sensor_msgs/msg/Image").depth == 30
     assert qos_for("/tf_static", "tf2_msgs/msg/TFMessage").durability == "transient_local"
     assert qos_for("/joint_states", "sensor_msgs/msg/JointState").reliability == "reliable"
 

@@ -44,7 +44,8 @@ def test_bag_replay_node_publishes_restamped_remapped_with_clock(tmp_path):
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
     cmd = [sys.executable, "-m", "dextacwam_ros.nodes.bag_replay", "--ros-args", "-p", f"bag:={bag}", "-p", "rate:=2.0",
-           "-p", f"remap:=['{cam_topic}:=/test/head']", "-p", "publish_clock:=true", "-p", "start_delay_s:=2.0"]
+           "-p", f"remap:=['{cam_topic}:=/test/head']", "-p", "publish_clock:=true", "-p", "start_delay_s:=0.2",
+           "-p", "wait_for_subscribers_s:=20.0", "-p", f"topics:=['{js_topic}', '{cam_topic}']"]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         deadline = time.monotonic() + 40

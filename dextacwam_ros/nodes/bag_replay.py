@@ -56,6 +56,7 @@ class BagReplayNode(Node):
         clock_hz = float(p("clock_rate_hz", 100.0, "/clock publish rate"))
         self.progress_period_s = float(p("progress_period_s", 2.0, "seconds between progress log lines"))
         self.start_delay_s = float(p("start_delay_s", 1.0, "wait this long for discovery before the first message"))
+        self.wait_subs_s = float(p("wait_for_subscribers_s", 0.0, "before starting, wait up to this long until every topic has a subscriber"))
         self.report_path = str(p("report_path", "", "write the lateness report as JSON here (optional)"))
         self.late_threshold_ms = float(p("late_threshold_ms", 5.0, "lateness counted as late in the report"))
         self.drain_timeout_s = float(p("drain_timeout_s", 2.0, "at the end, wait this long for subscribers to acknowledge"))
@@ -85,6 +86,19 @@ class BagReplayNode(Node):
     def _param(self, name: str, default: Any, description: str) -> Any:
         self.declare_parameter(name, default, ParameterDescriptor(description=description))
         return self.get_parameter(name).value
+
+    def _wait_for_subscribers(self) -> bool:
+        """Wait (bounded by wait_for_subscribers_s) until each replayed topic has a subscriber; False if stopped."""
+        deadline = time.monotonic() + self.wait_subs_s
+        while True:
+            alone = [t for t, pub in self._pubs.items() if pub.get_subscription_count() == 0]
+            if not alone or time.monotonic() >= deadline:
+                break
+            if self.player.stop_event.wait(0.05):
+                return False
+        if alone and self.wait_subs_s > 0:
+            self.get_logger().warning(f"starting without subscribers on {len(alone)} topics: {alone[:5]}")
+        return True
 
     def _drain(self) -> None:
         """Wait until subscribers acknowledged the last messages (reliable QoS), bounded by drain_timeout_s."""
@@ -120,7 +134,7 @@ class BagReplayNode(Node):
 
     def _run(self) -> None:
         try:
-            if self.player.stop_event.wait(self.start_delay_s):
+            if self.player.stop_event.wait(self.start_delay_s) or not self._wait_for_subscribers():
                 return
             stats = self.player.run(on_progress=self._on_progress, progress_period_s=self.progress_period_s, on_loop=self._on_loop)
             self._drain()

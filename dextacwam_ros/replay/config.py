@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 from dextacwam_ros.replay.errors import ReplayConfigError
 
-# Large sensor messages: reliable keep-last with a small queue (with Fast DDS LARGE_DATA this is the
+# Large sensor messages: reliable keep-last (with Fast DDS LARGE_DATA this is the
 # low-latency choice; BEST_EFFORT over UDP lost most large messages, REFERENCE.md D).
 _SENSOR_TYPES = {"sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage", "sensor_msgs/msg/PointCloud2"}
 _LATCHED_TOPICS = {"/tf_static"}
@@ -27,8 +27,8 @@ def qos_for(topic: str, msgtype: str) -> QosSpec:
     if topic in _LATCHED_TOPICS:
         return QosSpec(depth=1, durability="transient_local")
     if msgtype in _SENSOR_TYPES:
-        return QosSpec(depth=5)
-    return QosSpec(depth=20)
+        return QosSpec(depth=30)  # ~1 s: a subscriber that falls behind briefly is not overwritten
+    return QosSpec(depth=50)
 
 
 def parse_remap(rules: Iterable[str]) -> dict[str, str]:
