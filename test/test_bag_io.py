@@ -78,10 +78,14 @@ def test_rclpy_serialized_bag_reads_despite_fast_cdr_padding(tmp_path):
 
 def test_rosbags_written_mcap_and_sqlite3_bags_read(tmp_path):
     from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 
-    for plugin in (StoragePlugin.MCAP, StoragePlugin.SQLITE3):
-        path = tmp_path / f"rb_{plugin.name.lower()}"
-        with Writer(path, version=9, storage_plugin=plugin) as w:
+    for plugin, per_message_zstd in ((StoragePlugin.MCAP, False), (StoragePlugin.SQLITE3, False), (StoragePlugin.MCAP, True)):
+        path = tmp_path / f"rb_{plugin.name.lower()}_{per_message_zstd}"
+        w = Writer(path, version=9, storage_plugin=plugin)
+        if per_message_zstd:  # rosbag2 "message" compression: every payload is its own zstd frame
+            w.set_compression(CompressionMode.MESSAGE, CompressionFormat.ZSTD)
+        with w:
             c_js = w.add_connection("/joint_states", "sensor_msgs/msg/JointState", typestore=TS)
             c_ps = w.add_connection("/left_arm/ee_pose", "geometry_msgs/msg/PoseStamped", typestore=TS)
             for k in range(4):
@@ -92,6 +96,7 @@ def test_rosbags_written_mcap_and_sqlite3_bags_read(tmp_path):
                 ps = ma.matrix_to_pose_stamped(T, k, "base_link", TS)
                 w.write(c_ps, 50 + k, TS.serialize_cdr(ps, ps.__msgtype__))
         with open_bag(path) as bag:
+            assert (bag.info.get("compression_mode") or "") == ("message" if per_message_zstd else "")
             assert {t: (i.msgtype, i.count) for t, i in bag.topics().items()} == {
                 "/joint_states": ("sensor_msgs/msg/JointState", 4),
                 "/left_arm/ee_pose": ("geometry_msgs/msg/PoseStamped", 4),
