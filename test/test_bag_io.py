@@ -237,3 +237,15 @@ def test_inspect_cli_checks_a_bag_against_the_stack_inputs(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "MISSING camera head" in out and "1 layout joints" not in out and "0/58 layout joints present" in out
     assert main([str(tmp_path / "nope")]) == 2
+
+
+def test_messages_come_out_in_log_time_order_across_overlapping_chunks(tmp_path):
+    times = list(np.random.default_rng(1).permutation(200) * 1000 + 5)
+    with BagWriter(tmp_path / "shuffled", chunk_bytes=400) as w:  # many small chunks with overlapping time ranges
+        for t in times:
+            w.write("/h", ma.make_header(int(t), "f", TS), int(t))
+    with open_bag(tmp_path / "shuffled") as bag:
+        assert len(bag.sources[0]._chunk_indexes) > 10
+        got = [m.log_time_ns for m in bag.messages()]
+        assert got == sorted(times)
+        assert [ma.stamp_ns(m.decode()) for m in bag.messages()] == got

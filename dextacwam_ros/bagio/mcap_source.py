@@ -111,7 +111,7 @@ class McapSource:
                     stats = _parse(Statistics, content)
                 elif op == Opcode.METADATA_INDEX:
                     meta_idx.append(_parse(MetadataIndex, content))
-        except (BagCorruptError, struct.error, ValueError, EOFError, Exception) as exc:  # noqa: BLE001
+        except Exception as exc:  # noqa: BLE001 - truncation, struct.error, EndOfFile, bad UTF-8: all mean "no summary"
             raise _NoSummary(f"summary unreadable: {exc}") from exc
         if stats is None or not self._chunk_indexes and stats.message_count:
             raise _NoSummary("summary lacks statistics or chunk indexes")

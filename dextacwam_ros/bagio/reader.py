@@ -120,11 +120,12 @@ class BagReader:
                     types = types_from_schema(t.schema_encoding, t.schema_text, t.msgtype)
                     try:
                         store.register(types)
-                        store_of[name] = store
+                        target = store
                     except Exception:  # noqa: BLE001 - a conflicting definition: give it its own store
-                        own = get_typestore(Stores.EMPTY)
-                        own.register(types)
-                        store_of[name] = own
+                        target = get_typestore(Stores.EMPTY)
+                        target.register(types)
+                    target.get_msgdef(t.msgtype)  # resolves nested types; raises if one is missing
+                    store_of[name] = target
                     continue
                 except Exception as exc:  # noqa: BLE001 - unparsable schema
                     reason = f"embedded {t.schema_encoding} schema does not parse ({exc})"
@@ -198,6 +199,10 @@ class BagReader:
             if self._message_compression:
                 data = _zstd_decompress(data, self.path, topic, t_ns)
             yield BagMessage(topic, t_ns, self._topics[topic].msgtype, data, pt_ns, self)
+
+    def typestore_of(self, topic: str) -> Any:
+        """The rosbags typestore that decodes `topic` (None for unknown-type topics)."""
+        return self._store_of.get(topic)
 
     def decode(self, msg: BagMessage) -> Any:
         """CDR bytes -> rosbags dataclass using the bag's schema for that topic."""

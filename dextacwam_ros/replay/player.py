@@ -59,8 +59,9 @@ class Player:
         types = {t: i.msgtype for t, i in self.bag.topics().items() if t not in self.bag.unknown_topics}
         self.topic_map = config.select(types)  # input -> output topic
         self.msgtypes = {t: types[t] for t in self.topic_map}
-        store = self.bag._store_of  # the typestore each topic decodes with
-        self.restamp_topics = {t for t in self.topic_map if config.restamp and has_leading_header(store[t], types[t])}
+        self.restamp_topics = {
+            t for t in self.topic_map if config.restamp and has_leading_header(self.bag.typestore_of(t), types[t])
+        }
         t_start = self.bag.start_ns + int(round(config.start_offset_s * 1e9))
         if config.start_offset_s > 0 and t_start > self.bag.end_ns:
             raise ReplayConfigError(f"start_offset_s {config.start_offset_s} is past the bag's end ({self.bag.duration_ns / 1e9:.3f} s)")
