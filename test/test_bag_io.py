@@ -248,4 +248,4 @@ def test_messages_come_out_in_log_time_order_across_overlapping_chunks(tmp_path)
         assert len(bag.sources[0]._chunk_indexes) > 10
         got = [m.log_time_ns for m in bag.messages()]
         assert got == sorted(times)
-        assert [ma.stamp_ns(m.decode()) for m in bag.messages()] == got
+        assert [ma.time_to_ns(m.decode().stamp) for m in bag.messages()] == got
