@@ -104,6 +104,46 @@ def _generator_speed() -> float:
         return time.perf_counter() - t0
 
 
+def _touch_vs_head(seeds: tuple[int, ...] = (0, 1, 2)) -> dict[str, float]:
+    """How visible contact is: head-image vs tactile change at contact onset; cube area hidden while grasping."""
+    import numpy as np
+
+    from dextacwam_ros.layout import load_layout
+    from dextacwam_ros.recorder.render_camera import SceneRenderer, head_camera
+    from dextacwam_ros.recorder.render_tactile import TactileRenderer
+    from dextacwam_ros.recorder.scenario import Episode, draw_params
+
+    lay = load_layout()
+    head_d, touch_d, hidden = [], [], []
+    for seed in seeds:
+        p = draw_params("handover", seed, 10.0, lay)
+        ep = Episode(p, lay)
+        cam = head_camera((240, 320))
+        red = SceneRenderer((240, 320), p.table_rgb, (255, 0, 0), lay.hands)
+        blue = SceneRenderer((240, 320), p.table_rgb, (0, 0, 255), lay.hands)
+        key = (lay.hands[0], p.grasp_fingers[1])
+        tac = TactileRenderer(lay.tactile_native_hw, seed)
+        prev, free_px, onset_done = None, None, False
+        for k in range(int(10.0 * lay.rate_hz)):
+            st = ep.frame(k, lay.rate_hz)
+            active = st.contacts[key].active
+            if k % 3 and not (active and not onset_done):
+                continue
+            head = red.render(st, cam).astype(int)
+            cube_px = int((np.abs(head - blue.render(st, cam)).sum(-1) > 0).sum())
+            free_px = cube_px if free_px is None else free_px
+            touch = tac.render(st.contacts[key]).astype(int)
+            if active and not onset_done and prev is not None:
+                head_d.append(np.abs(head - prev[0]).mean())
+                touch_d.append(np.abs(touch - prev[1]).mean())
+                onset_done = True
+            if active:
+                hidden.append(1.0 - cube_px / free_px)
+            prev = (head, touch)
+    return {"head_change": float(np.mean(head_d)), "touch_change": float(np.mean(touch_d)),
+            "hidden_mean": float(np.mean(hidden)), "hidden_max": float(np.max(hidden)), "seeds": len(seeds)}
+
+
 def _load() -> str:
     try:
         return ", ".join(f"{x:.2f}" for x in os.getloadavg())
@@ -111,7 +151,8 @@ def _load() -> str:
         return "n/a"
 
 
-def render(results: list[dict[str, Any]], reader: dict[str, float], gen_s: float, bag: Path, load_before: str, load_after: str) -> str:
+def render(results: list[dict[str, Any]], reader: dict[str, float], gen_s: float, bag: Path, load_before: str, load_after: str,
+           touch: dict[str, float]) -> str:
     """The benchmarks.md section."""
     size_mb = sum(f.stat().st_size for f in bag.iterdir()) / 1e6 if bag.is_dir() else bag.stat().st_size / 1e6
     lines = [
@@ -140,10 +181,15 @@ def render(results: list[dict[str, Any]], reader: dict[str, float], gen_s: float
         f"- Highest sustained rate factor: **{max(sustained):g}x**" if sustained else "- No rate was sustained.",
         "  (sustained = the replay keeps its schedule: median lateness of the last 10 % <= 5 ms and p99 <= 10 ms;",
         "  'received' counts what one Python subscriber of all 29 topics got: reliable keep-last QoS, publisher",
-        "  depth 30 (images) / 50, subscriber depth 50; above 1x that single subscriber, not the replay, is what drops).",
+        "  depth 30 (images) / 50, subscriber depth 50; where it is short of 'messages' while the replay keeps its",
+        "  schedule, that one subscriber process is the bottleneck; 'wall' includes ~3.5 s of process start and discovery).",
         f"- Reader: all {reader['messages']} messages as raw CDR in {reader['raw_s']:.2f} s "
         f"({reader['mbytes'] / reader['raw_s']:.0f} MB/s); decoded to rosbags dataclasses in {reader['decode_s']:.2f} s.",
         f"- Generator: the 10 s handover episode (300 frames, 240x320 cameras) in **{gen_s:.1f} s** (target <= 30 s).",
+        f"- Touch vs head camera ({touch['seeds']} handover seeds, the frame where a grasp finger first touches, against the frame "
+        f"before): mean absolute change {touch['head_change']:.3f} gray levels in the head image vs {touch['touch_change']:.2f} in "
+        f"that finger's tactile image; while grasping, the hand hides on average {100 * touch['hidden_mean']:.0f} % "
+        f"(at most {100 * touch['hidden_max']:.0f} %) of the cube area visible before the reach.",
         "",
     ]
     return "\n".join(lines)
@@ -184,7 +230,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"reader: {reader}", flush=True)
     gen_s = _generator_speed()
     print(f"generator: 10 s episode in {gen_s:.1f} s", flush=True)
-    text = render(results, reader, gen_s, bag, load_before, _load())
+    touch = _touch_vs_head()
+    print(f"touch vs head: {touch}", flush=True)
+    text = render(results, reader, gen_s, bag, load_before, _load(), touch)
     print(text)
     if args.write_doc:
         write_section(text)
