@@ -80,3 +80,30 @@ def test_bag_replay_node_bad_bag_is_a_clear_error(tmp_path):
     assert res.returncode == 2
     assert f"BagNotFoundError: {tmp_path / 'missing'}: no such bag" in res.stderr
     assert "Traceback" not in res.stderr
+
+
+def test_bag_replay_skips_topics_without_an_installed_message_package(tmp_path):
+    import msg_adapters as ma
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    from dextacwam_ros.bagio.mcap_writer import McapFileWriter
+
+    ts = get_typestore(Stores.ROS2_KILTED)
+    ts.register(get_types_from_msg("std_msgs/Header header\nint32 v\n", "acme/msg/Blob"))
+    path = tmp_path / "custom.mcap"
+    w = McapFileWriter(path)
+    c_blob = w.add_channel("/blob", w.add_schema("acme/msg/Blob", "ros2msg", ts.generate_msgdef("acme/msg/Blob", ros_version=2)[0].encode()))
+    c_hdr = w.add_channel("/hdr", w.add_schema("std_msgs/msg/Header", "ros2msg",
+                                               ts.generate_msgdef("std_msgs/msg/Header", ros_version=2)[0].encode()))
+    for k in range(5):
+        blob = ts.types["acme/msg/Blob"](header=ma.make_header(k, "f", ts), v=7)
+        w.add_message(c_blob, k * 10**8, bytes(ts.serialize_cdr(blob, "acme/msg/Blob")))
+        w.add_message(c_hdr, k * 10**8, bytes(ts.serialize_cdr(ma.make_header(k, "f", ts), "std_msgs/msg/Header")))
+    w.finish()
+    cmd = [sys.executable, "-m", "dextacwam_ros.nodes.bag_replay", "--ros-args", "-p", f"bag:={path}",
+           "-p", "start_delay_s:=0.1", "-p", "rate:=5.0"]
+    res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=30)
+    assert res.returncode == 0, res.stderr
+    log = res.stdout + res.stderr
+    assert "skipping 1 topics without an installed message package: {'/blob': 'acme/msg/Blob'}" in log
+    assert "replay done (1 loop(s)): 5 messages" in log

@@ -21,7 +21,9 @@ from rosgraph_msgs.msg import Clock
 from dextacwam_ros.bagio import BagError
 from dextacwam_ros.layout import load_layout
 from dextacwam_ros.nodes.runner import run_node
-from dextacwam_ros.replay import Player, Progress, ReplayConfig, ReplayError, Timeline, parse_remap, qos_for
+from dextacwam_ros.replay import (
+    Player, Progress, ReplayConfig, ReplayConfigError, ReplayError, Timeline, parse_remap, qos_for,
+)
 from msg_adapters import RclpyFactory, ns_to_time
 
 
@@ -63,10 +65,20 @@ class BagReplayNode(Node):
         layout_file = str(p("layout_file", "", "layout YAML (for the recording rate)"))
         lay = load_layout(layout_file or None)
         self.player = Player(bag, cfg, lay.period_ns, self._publish)
+        classes, no_class = {}, {}
+        for t_in, mt in self.player.msgtypes.items():
+            try:
+                classes[t_in] = RclpyFactory.msg_class(mt)
+            except (ImportError, AttributeError, ValueError):
+                no_class[t_in] = mt
+        if no_class:
+            if cfg.topics:
+                raise ReplayConfigError(f"no installed message package for requested topics {no_class}")
+            self.get_logger().warning(f"skipping {len(no_class)} topics without an installed message package: {no_class}")
+            self.player.drop_topics(set(no_class))
         self._pubs: dict[str, Any] = {}
         for t_in, t_out in self.player.topic_map.items():
-            mt = self.player.msgtypes[t_in]
-            self._pubs[t_out] = self.create_publisher(RclpyFactory.msg_class(mt), t_out, _qos(t_in, mt))
+            self._pubs[t_out] = self.create_publisher(classes[t_in], t_out, _qos(t_in, self.player.msgtypes[t_in]))
         self.cfg = cfg
         self._clock_pub = None
         if cfg.publish_clock:

@@ -75,6 +75,16 @@ class Player:
         self._q: queue.Queue[Any] = queue.Queue(maxsize=prefetch)
         self._reader_error: list[BaseException] = []
 
+    def drop_topics(self, topics: set[str]) -> None:
+        """Leave these input topics out (e.g. no message class to publish them with); call before run()."""
+        for t in topics:
+            self.per_loop -= self.bag.topics()[t].count
+            self.topic_map.pop(t, None)
+            self.msgtypes.pop(t, None)
+            self.restamp_topics.discard(t)
+        if not self.topic_map:
+            raise ReplayConfigError("no replayable topics left")
+
     # -- reading --------------------------------------------------------------------------------
     def _iter_bag(self) -> Iterator[tuple[int, Any]]:
         t0 = self.bag.start_ns + int(round(self.cfg.start_offset_s * 1e9))
