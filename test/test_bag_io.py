@@ -249,3 +249,19 @@ def test_messages_come_out_in_log_time_order_across_overlapping_chunks(tmp_path)
         got = [m.log_time_ns for m in bag.messages()]
         assert got == sorted(times)
         assert [ma.time_to_ns(m.decode().stamp) for m in bag.messages()] == got
+
+
+def test_flushed_but_unclosed_bag_is_recoverable(tmp_path):
+    w = BagWriter(tmp_path / "crash")
+    for k in range(10):
+        w.write("/h", ma.make_header(k, "f", TS), k)
+    w.flush()  # e.g. a recorder that is killed after this point
+    w.write("/h", ma.make_header(99, "f", TS), 99)  # still in memory: lost with the process
+    mcap_file = tmp_path / "crash" / "crash_0.mcap"
+    with pytest.raises(BagCorruptError, match="file ends without the MCAP footer"):
+        open_bag(mcap_file)
+    with open_bag(mcap_file, recover=True) as bag:
+        assert [m.log_time_ns for m in bag.messages()] == list(range(10))
+    w.close()
+    with open_bag(tmp_path / "crash") as bag:
+        assert bag.message_count == 11

@@ -106,6 +106,11 @@ class McapFileWriter:
         ))
         self._reset_chunk()
 
+    def flush(self) -> None:
+        """Close the current chunk and push it to the OS: a crash after this loses nothing written so far."""
+        self._close_chunk()
+        self._f.flush()
+
     def finish(self) -> None:
         """Flush the last chunk, write the summary and footer, close the file."""
         self._close_chunk()

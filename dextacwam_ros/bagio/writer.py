@@ -99,6 +99,10 @@ class BagWriter:
         self._mcap.add_message(self._topics[topic][0], int(log_time_ns), data)
         self.counts[topic] += 1
 
+    def flush(self) -> None:
+        """Write out the pending chunk; until close() the bag is readable with open_bag(path / file, recover=True)."""
+        self._mcap.flush()
+
     def bag_info(self) -> dict[str, Any]:
         """The rosbag2_bagfile_information block of metadata.yaml."""
         start = self._mcap.start_ns or 0
