@@ -36,8 +36,9 @@ dit:
   cross_view_every: 3
   tactile_future_input: noise
 action:
-  heads: 8
-  head_dim: 32            # width 256 >= action width 226, so proj_out can span any velocity
+  heads: 2
+  head_dim: 32
+  width: 256              # >= action width 226, so proj_out can span any velocity
   ffn_mult: 1
   kv_norm: true
   kv_norm_eps: 1.0e-6

@@ -37,7 +37,8 @@ dit:
   tactile_future_input: noise
 action:
   heads: 16
-  head_dim: 32
+  head_dim: 32            # attention width 512
+  width: null             # residual width = heads x head_dim = 512 (authors)
   ffn_mult: 4
   kv_norm: true
   kv_norm_eps: 1.0e-6

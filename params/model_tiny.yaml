@@ -28,7 +28,7 @@ compressor:               # authors' compressor sizes (they are small already)
   st_ffn_dim: 512
 dit:
   path: null
-  num_layers: 6
+  num_layers: 4           # blocks 0 and 3 attend across views, 1 and 2 within each view
   heads: 4
   head_dim: 64            # width 256
   caption_channels: 64
@@ -37,8 +37,9 @@ dit:
   cross_view_every: 3
   tactile_future_input: noise
 action:
-  heads: 8
-  head_dim: 32            # width 256: must be >= the action width (226) for proj_out to span any velocity
+  heads: 4
+  head_dim: 32            # attention width 128 (the cross-attention over all view tokens is the cost)
+  width: 256              # residual width: must be >= the action width (226) so proj_out spans any velocity
   ffn_mult: 4
   kv_norm: true
   kv_norm_eps: 1.0e-6

@@ -139,13 +139,13 @@ def test_embedded_config_that_disagrees_with_the_tensors_is_refused(micro, tmp_p
 
     def edit(t, meta):
         c = json.loads(meta["config"])
-        c["action"]["heads"] = 4  # width 128 instead of 256
+        c["action"]["width"] = 240  # residual width 240 instead of 256
         meta["config"] = json.dumps(c)
         return t, meta
 
     bad = tmp_path / "bad.safetensors"
     _rewrite(path, bad, edit)
-    with pytest.raises(CheckpointError, match=r"\d+ mis-shaped .*'action_expert.action_in.weight: file \[256, 226\] vs model \[128, 226\]'"):
+    with pytest.raises(CheckpointError, match=r"\d+ mis-shaped .*'action_expert.action_in.weight: file \[256, 226\] vs model \[240, 226\]'"):
         load_checkpoint(bad)
 
 

@@ -61,6 +61,8 @@ def test_config_errors_name_the_field(tmp_path):
     p.write_text("name: x\ncompressor: {variant: fancy}\n")
     with pytest.raises(ModelConfigError, match="compressor.variant"):
         load_model_config(p)
+    with pytest.raises(ModelConfigError, match="action width 128 < action_dim 226"):
+        load_model_config("tiny").replace(action={"width": 128})
 
 
 def test_encoders_shapes_one_slot_per_memory_frame_two_per_future_clip(tiny):

@@ -29,7 +29,7 @@ class ActionExpertBlock(nn.Module):
         super().__init__()
         self.heads = heads
         self.norm1 = RMSNorm(dim, eps=1e-6, elementwise_affine=False)
-        self.attn1 = LTXAttention(query_dim=dim, heads=heads, kv_heads=heads, dim_head=head_dim)
+        self.attn1 = LTXAttention(query_dim=dim, heads=heads, kv_heads=heads, dim_head=head_dim)  # dim -> H*hd -> dim
         self.attn2 = LTXAttention(
             query_dim=dim, heads=heads, kv_heads=heads, dim_head=head_dim, cross_attention_dim=kv_dim
         )
@@ -52,7 +52,7 @@ class ActionExpertBlock(nn.Module):
         k: torch.Tensor,
         v: torch.Tensor,
     ) -> torch.Tensor:
-        """x [B, S, D], temb [B, 1, 6D], rope cos/sin [1, S, D], K/V [B, H, S_kv, hd] -> [B, S, D]."""
+        """x [B, S, D], temb [B, 1, 6D], rope cos/sin [1, S, H*hd], K/V [B, H, S_kv, hd] -> [B, S, D]."""
         b = x.shape[0]
         ada = self.scale_shift_table[None, None] + temb.reshape(b, temb.shape[1], 6, -1)
         shift_msa, scale_msa, gate_msa, shift_mlp, scale_mlp, gate_mlp = ada.unbind(dim=2)
@@ -66,7 +66,9 @@ class ActionExpertBlock(nn.Module):
         return x + self.ff(h) * gate_mlp
 
 
-def rope_1d(n: int, heads: int, head_dim: int, theta: float, device: torch.device, dtype: torch.dtype):
+def rope_1d(
+    n: int, heads: int, head_dim: int, theta: float, device: torch.device, dtype: torch.dtype
+) -> tuple[torch.Tensor, torch.Tensor]:
     """1-D rotary cos/sin [1, n, heads*head_dim] in LTX's interleaved-pair layout, same bands in every head."""
     inv = theta ** (-torch.arange(0, head_dim, 2, device=device, dtype=torch.float32) / head_dim)
     ang = torch.arange(n, device=device, dtype=torch.float32)[:, None] * inv[None]  # [n, hd/2]
@@ -82,7 +84,7 @@ class ActionExpert(nn.Module):
         super().__init__()
         a = cfg.action
         self.cfg = cfg
-        dim = a.inner_dim
+        dim = a.model_dim
         self.dim = dim
         self.heads = a.heads
         self.head_dim = a.head_dim
@@ -107,7 +109,9 @@ class ActionExpert(nn.Module):
             cache.append(blk.project_kv(x))
         return cache
 
-    def forward(self, noisy_actions: torch.Tensor, sigma: torch.Tensor, state: torch.Tensor, cache: KVCache):
+    def forward(
+        self, noisy_actions: torch.Tensor, sigma: torch.Tensor, state: torch.Tensor, cache: KVCache
+    ) -> torch.Tensor:
         """noisy_actions [B, 54, A], sigma [B] in [0, 1], state [B, S] -> velocity [B, 54, A]."""
         b = noisy_actions.shape[0]
         x = torch.cat([self.state_in(state)[:, None], self.action_in(noisy_actions)], dim=1)  # [B, 1+54, D]

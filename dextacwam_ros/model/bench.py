@@ -55,7 +55,9 @@ def deployment_step(cfg: ModelConfig, model: DexTacWAM) -> Callable[[], dict[str
         obs = Observation(visual=z.expand(-1, -1, cfg.memory_frames, -1, -1).contiguous(), tactile=tactile,
                           state=torch.zeros(cfg.state_dim), task=0)
         t1 = time.perf_counter()
+        c1 = time.process_time()
         res = pred.predict(obs)
+        c2 = time.process_time()
         t2 = time.perf_counter()
         mem = model.encode_tactile_frames(fingers[None])[0]  # [5, C, 1, h, w]
         fut = model.encode_tactile_future(fingers)  # [5, C, 2, h, w]: the 9-frame clip
@@ -67,6 +69,7 @@ def deployment_step(cfg: ModelConfig, model: DexTacWAM) -> Callable[[], dict[str
             "world_model": res.timings_ms["world_model"],
             "action_steps": res.timings_ms["action_steps"],
             "chunk_total": res.timings_ms["total"],
+            "chunk process CPU time / threads": (c2 - c1) * 1e3 / torch.get_num_threads(),
             "end_to_end (vae + chunk)": (t2 - t0) * 1e3,
             "hand: vae frame + 9-frame clip": (t3 - t2) * 1e3,
             "hand: compress": (t4 - t3) * 1e3,
@@ -89,7 +92,9 @@ def views_step(c: ModelConfig, dtype: torch.dtype) -> Callable[[], dict[str, flo
     return lambda: pred.predict(obs).timings_ms
 
 
-def run_interleaved(steps: dict[str, Callable[[], dict[str, float]]], iters: int, warmup: int):
+def run_interleaved(
+    steps: dict[str, Callable[[], dict[str, float]]], iters: int, warmup: int
+) -> dict[str, dict[str, list[float]]]:
     """Run one iteration of every variant in turn; collect per-variant lists of each timing."""
     out: dict[str, dict[str, list[float]]] = {n: {} for n in steps}
     for i in range(warmup + iters):

@@ -84,6 +84,7 @@ class ActionConfig:
 
     heads: int = 16
     head_dim: int = 32
+    width: int | None = None  # residual-stream width; None -> heads * head_dim (the authors' layout)
     ffn_mult: int = 4
     kv_norm: bool = True  # per-modality parameter-free RMSNorm of the K/V sequence (paper Eq. 4)
     kv_norm_eps: float = 1e-6
@@ -91,7 +92,13 @@ class ActionConfig:
 
     @property
     def inner_dim(self) -> int:
+        """Attention width (heads x head_dim)."""
         return self.heads * self.head_dim
+
+    @property
+    def model_dim(self) -> int:
+        """Residual-stream width of the action tokens."""
+        return self.width if self.width is not None else self.inner_dim
 
 
 @dataclass(frozen=True)
@@ -288,6 +295,11 @@ def validate_config(cfg: ModelConfig) -> None:
         raise ModelConfigError("vae.layers_per_block needs one entry per block plus one for the mid block")
     if cfg.action.head_dim % 2:
         raise ModelConfigError("action.head_dim must be even (rotary positions)")
+    if cfg.action.model_dim < cfg.action_dim:
+        raise ModelConfigError(
+            f"action width {cfg.action.model_dim} < action_dim {cfg.action_dim}: the output projection could not "
+            "span the flow velocity (noise in the missing directions would never be removed)"
+        )
     if cfg.inference.num_steps < 1:
         raise ModelConfigError("inference.num_steps must be >= 1")
     if cfg.num_visual_views < 1:

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from dextacwam_ros.model.action_expert import KVCache
 from dextacwam_ros.model.dextacwam import DexTacWAM
 from dextacwam_ros.model.observation import Observation
 
@@ -46,7 +47,9 @@ class ChunkPredictor:
         if self.model.device.type == "cuda":
             torch.cuda.synchronize(self.model.device)
 
-    def _inputs(self, obs: Observation, seed: int):
+    def _inputs(
+        self, obs: Observation, seed: int
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """Validated observation -> (clean latents, future noise, action noise, state, text) on the model device."""
         cfg, m = self.cfg, self.model
         o = obs.validated(cfg)
@@ -59,14 +62,15 @@ class ChunkPredictor:
         # The action sample x is integrated in float32 whatever the compute dtype.
         return clean, fut.to(dev, dt), act.to(dev), o.state.to(dev, dt)[None], m.task_tokens(o.task)
 
-    def _world_model_cache(self, clean, fut, text):
+    def _world_model_cache(self, clean: torch.Tensor, fut: torch.Tensor, text: torch.Tensor) -> KVCache:
+        """The one DiT pass (futures at sigma 1) -> every action block's cross-attention K/V."""
         m = self.model
         latents, ts = m.noised_latents(clean, fut, 1.0)
         _, hidden = m.world_model(latents, ts, text)
         n_visual = self.cfg.num_visual_views * self.cfg.tokens_per_view
         return m.action_expert.build_cache(hidden, n_visual)
 
-    def _euler(self, x, state, cache, i: int):
+    def _euler(self, x: torch.Tensor, state: torch.Tensor, cache: KVCache, i: int) -> torch.Tensor:
         """One flow-matching Euler step x <- x + (sigma_{i+1} - sigma_i) * v(x, sigma_i); x stays float32."""
         s, s_next = float(self.sigmas[i]), float(self.sigmas[i + 1])
         sigma = torch.full((x.shape[0],), s, device=x.device, dtype=torch.float32)
