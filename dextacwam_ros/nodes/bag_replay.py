@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
 import threading
 import time
@@ -62,6 +63,7 @@ class BagReplayNode(Node):
         self.report_path = str(p("report_path", "", "write the lateness report as JSON here (optional)"))
         self.late_threshold_ms = float(p("late_threshold_ms", 5.0, "lateness counted as late in the report"))
         self.drain_timeout_s = float(p("drain_timeout_s", 2.0, "at the end, wait this long for subscribers to acknowledge"))
+        self.priority = int(p("priority", 30, "SCHED_FIFO priority of the publishing thread (0: normal scheduling)"))
         layout_file = str(p("layout_file", "", "layout YAML (for the recording rate)"))
         lay = load_layout(layout_file or None)
         self.player = Player(bag, cfg, lay.period_ns, self._publish)
@@ -144,7 +146,17 @@ class BagReplayNode(Node):
             f"lateness p50 {s['p50_ms']:.2f} ms p99 {s['p99_ms']:.2f} ms"
         )
 
+    def _set_priority(self) -> None:
+        if self.priority <= 0:
+            return
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.priority))  # this thread only
+            self.get_logger().info(f"publishing thread: SCHED_FIFO priority {self.priority}")
+        except (OSError, AttributeError) as exc:
+            self.get_logger().info(f"publishing thread: normal scheduling (SCHED_FIFO refused: {exc})")
+
     def _run(self) -> None:
+        self._set_priority()
         try:
             if self.player.stop_event.wait(self.start_delay_s) or not self._wait_for_subscribers():
                 return
