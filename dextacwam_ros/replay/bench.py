@@ -162,7 +162,7 @@ def render(results: list[dict[str, Any]], reader: dict[str, float], gen_s: float
         "10 mono8 240x320 tactile streams, joints, poses, commands, wrenches at 30 Hz). This machine: 2 shared cores, "
         f"**figures taken under concurrent load from other agents** (load average {load_before} before, {load_after} after). "
         "Lateness = time the message was handed to `publish()` minus its due time on the replay timeline; bag_replay "
-        "runs as its own process, a subscriber to every topic in another, Fast DDS LARGE_DATA on localhost.", "",
+        "(defaults: publishing thread at SCHED_FIFO 30) runs as its own process, a subscriber to every topic in another, Fast DDS LARGE_DATA on localhost.", "",
         "| rate | messages | received | lateness p50 | p99 | max | median of last 10 % | publish() p50 / p99 | wall | sustained |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
