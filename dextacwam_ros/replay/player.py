@@ -21,7 +21,7 @@ from dextacwam_ros.replay.stamps import has_leading_header, read_stamp_ns, with_
 from dextacwam_ros.replay.stats import LatenessStats
 from dextacwam_ros.replay.timeline import Timeline, make_timeline
 
-SPIN_NS = 300_000  # the last 0.3 ms before a due time is waited by yielding, not sleeping
+SPIN_NS = 50_000  # the last 50 us before a due time are waited by yielding, not sleeping
 _END = object()
 
 
