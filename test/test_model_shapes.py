@@ -213,3 +213,27 @@ def test_precomputed_text_embedding_is_accepted(tiny):
     cfg, m = tiny
     o = _obs(cfg, task=torch.randn(7, cfg.dit.caption_channels)).validated(cfg)
     assert m.task_tokens(o.task).shape == (1, 7, cfg.dit.caption_channels)
+
+
+def test_compress_refuses_bad_inputs(tiny):
+    cfg, m = tiny
+    z = torch.randn(5, 128, cfg.t_lat, 6, 8)
+    with pytest.raises(ObservationError, match=r"hand: 2; expected 0 \(left\) .. 1"):
+        m.compress(2, z, None)
+    with pytest.raises(ObservationError, match=r"finger_latents: shape \[4, 128, 6, 6, 8\]; expected \[5, 128, 6, 6, 8\]"):
+        m.compress(0, z[:4], None)
+    with pytest.raises(ObservationError, match=r"finger_latents: T=7; expected 1..6"):
+        m.compress(0, torch.randn(5, 128, 7, 6, 8), None)
+    with pytest.raises(ObservationError, match=r"hand_pose: shape \[21\]; expected \[22\]"):
+        m.compress(0, z, torch.zeros(21))
+    assert m.compress(1, z[:, :, :1], torch.zeros(22)).shape == (128, 1, 6, 8)  # one memory slot alone
+
+
+def test_observed_tactile_futures_are_clean_inputs(tiny):
+    cfg, _ = tiny
+    m = build_model(cfg.replace(dit={"tactile_future_input": "observed"}), seed=0)
+    clean = torch.randn(1, cfg.num_views, 128, 6, 6, 8)
+    lat, ts = m.noised_latents(clean, torch.randn(1, cfg.num_views, 128, 2, 6, 8), 1.0)
+    vv = cfg.num_visual_views
+    assert torch.all(ts[:, :vv, 4:] == 1000.0) and torch.all(ts[:, vv:] == 0)
+    assert torch.equal(lat[:, vv:], clean[:, vv:])

@@ -95,7 +95,8 @@ class ActionExpert(nn.Module):
         self.action_in = nn.Linear(cfg.action_dim, dim)
         self.time_embed = AdaLayerNormSingle(dim)
         self.blocks = nn.ModuleList(
-            ActionExpertBlock(dim, a.heads, a.head_dim, cfg.dit.inner_dim, a.ffn_mult) for _ in range(cfg.dit.num_layers)
+            ActionExpertBlock(dim, a.heads, a.head_dim, cfg.dit.inner_dim, a.ffn_mult)
+            for _ in range(cfg.dit.num_layers)
         )
         self.norm_out = nn.LayerNorm(dim, eps=1e-6, elementwise_affine=False)
         self.scale_shift_table = nn.Parameter(torch.randn(2, dim) / dim**0.5)

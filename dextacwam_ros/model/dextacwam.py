@@ -98,7 +98,8 @@ class DexTacWAM(nn.Module):
         h, w = cfg.latent_hw
         if not isinstance(finger_latents, torch.Tensor) or finger_latents.dim() != 5:
             got = list(finger_latents.shape) if isinstance(finger_latents, torch.Tensor) else type(finger_latents)
-            raise ObservationError(f"finger_latents: {got}; expected [{cfg.fingers_per_hand}, {cfg.latent_channels}, T, {h}, {w}]")
+            want = f"[{cfg.fingers_per_hand}, {cfg.latent_channels}, T, {h}, {w}]"
+            raise ObservationError(f"finger_latents: {got}; expected {want}")
         t = finger_latents.shape[2]
         if not 1 <= t <= cfg.t_lat:
             raise ObservationError(f"finger_latents: T={t}; expected 1..{cfg.t_lat} latent slots")

@@ -62,7 +62,8 @@ def build_vae(cfg: ModelConfig) -> tuple[AutoencoderKLLTXVideo, str]:
             raise ModelConfigError(f"vae.path={path!r}: expected a local diffusers dir or a .safetensors file")
         if vae.config.latent_channels != cfg.latent_channels:
             raise ModelConfigError(
-                f"vae.path={path!r} has latent_channels={vae.config.latent_channels}, config expects {cfg.latent_channels}"
+                f"vae.path={path!r} has latent_channels={vae.config.latent_channels}, "
+                f"config expects {cfg.latent_channels}"
             )
     log.info("LTX VAE %s", source)
     vae.requires_grad_(False)
