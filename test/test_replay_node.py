@@ -51,8 +51,9 @@ def test_bag_replay_node_publishes_restamped_remapped_with_clock(tmp_path):
         deadline = time.monotonic() + 40
         while proc.poll() is None and time.monotonic() < deadline:
             ex.spin_once(timeout_sec=0.05)
-        for _ in range(20):
-            ex.spin_once(timeout_sec=0.02)
+        drain_until = time.monotonic() + 5.0  # spin_once runs one callback: take what is still queued
+        while time.monotonic() < drain_until and (len(got["js"]) < n_frames or len(got["cam"]) < n_frames):
+            ex.spin_once(timeout_sec=0.05)
         out = proc.communicate(timeout=10)[0]
     finally:
         if proc.poll() is None:
