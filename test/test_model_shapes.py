@@ -237,3 +237,21 @@ def test_observed_tactile_futures_are_clean_inputs(tiny):
     vv = cfg.num_visual_views
     assert torch.all(ts[:, :vv, 4:] == 1000.0) and torch.all(ts[:, vv:] == 0)
     assert torch.equal(lat[:, vv:], clean[:, vv:])
+
+
+def test_stage1_gradient_reaches_the_gray_to_rgb_adapter_not_the_vae(tiny):
+    cfg, _ = tiny
+    m = build_model(cfg.replace(vae={"block_out_channels": [8, 8, 8, 8]}), seed=0).train()
+    gray = torch.rand(1, 5, 9, 192, 256) * 2 - 1
+    z = m.tactile_latents(gray)
+    assert z.shape == (1, 5, 128, 2, 6, 8)
+    # Same maths as the no-grad deployment encoder on a repeated uint8 frame.
+    u8 = torch.randint(0, 256, (5, 192, 256), dtype=torch.uint8)
+    clip = (u8.float() / 127.5 - 1)[None, :, None].expand(1, 5, 9, 192, 256)
+    with torch.no_grad():
+        torch.testing.assert_close(m.tactile_latents(clip)[0], m.encode_tactile_future(u8), rtol=1e-5, atol=1e-5)
+    fingers = torch.cat([m.tactile_latents(gray[:, :, :1]).expand(-1, -1, -1, 4, -1, -1), z], dim=3)
+    out = stage1_loss(m.compressor, fingers, 0, None, torch.randn(1, 5, 3, cfg.t_lat, 24, 32))
+    out["total"].backward()
+    assert m.gray_to_rgb.proj.weight.grad is not None and m.gray_to_rgb.proj.weight.grad.abs().sum() > 0
+    assert all(p.grad is None for p in m.vae.parameters())

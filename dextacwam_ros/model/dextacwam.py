@@ -89,6 +89,18 @@ class DexTacWAM(nn.Module):
         clip = rgb[:, :, None].expand(nf, 3, self.cfg.video_chunk_frames, hh, ww)
         return encode_mode(self.vae, clip.contiguous())
 
+    def tactile_latents(self, gray: torch.Tensor) -> torch.Tensor:
+        """Differentiable stage-1 path: gray [N, 5, T, H, W] in [-1, 1] -> adapter -> frozen VAE.
+
+        Returns [N, 5, C, T', h, w] (T = 1 -> 1 slot, T = 9 -> 2 slots); gradients reach gray_to_rgb
+        through the frozen encoder.
+        """
+        n, nf, t, hh, ww = gray.shape
+        x = gray.to(self.device, self.vae_dtype).reshape(n * nf * t, 1, hh, ww)
+        rgb = self.gray_to_rgb(x).reshape(n * nf, t, 3, hh, ww).permute(0, 2, 1, 3, 4)
+        z = encode_mode(self.vae, rgb.contiguous())
+        return z.reshape(n, nf, *z.shape[1:])
+
     @torch.no_grad()
     def compress(self, hand: int, finger_latents: torch.Tensor, hand_pose: torch.Tensor | None) -> torch.Tensor:
         """Five finger latents [5, C, T, h, w] + z-scored hand pose [T, 22] or [22] -> hand latent [C, T, h, w]."""
