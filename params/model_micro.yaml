@@ -7,6 +7,7 @@ memory_frames: 4
 video_chunk_frames: 9
 num_visual_views: 1
 tactile_mode: compressed
+tactile_adapter: per_finger   # gray->RGB 1x1 conv per finger slot (or "shared": one for all)
 vae:
   path: null
   seed: 0

@@ -7,6 +7,7 @@ memory_frames: 4
 video_chunk_frames: 9
 num_visual_views: 3
 tactile_mode: compressed
+tactile_adapter: per_finger   # gray->RGB 1x1 conv per finger slot (or "shared": one for all)
 vae:
   path: null              # point at a local LTX-Video VAE (diffusers dir or .safetensors) for real weights
   seed: 0

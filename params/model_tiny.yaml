@@ -8,6 +8,7 @@ memory_frames: 4
 video_chunk_frames: 9
 num_visual_views: 3
 tactile_mode: compressed
+tactile_adapter: per_finger   # gray->RGB 1x1 conv per finger slot (or "shared": one for all)
 vae:                      # diffusers AutoencoderKLLTXVideo; same 32x spatial / 8x temporal compression
   path: null              # local LTX VAE dir or .safetensors; null -> built from config with `seed`
   seed: 0

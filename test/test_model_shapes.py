@@ -87,10 +87,20 @@ def test_encoders_refuse_wrong_dtype_and_shape(tiny):
         m.encode_tactile_future(torch.zeros(4, 192, 256, dtype=torch.uint8))
 
 
-def test_gray_to_rgb_is_an_exact_3x_repeat(tiny):
-    _, m = tiny
-    gray = torch.rand(4, 1, 192, 256) * 2 - 1
-    assert torch.equal(m.gray_to_rgb(gray), gray.repeat(1, 3, 1, 1))
+@pytest.mark.parametrize("adapter", ["per_finger", "shared"])
+def test_gray_to_rgb_is_an_exact_3x_repeat(tiny, adapter):
+    cfg, _ = tiny
+    m = build_model(cfg.replace(tactile_adapter=adapter), seed=0)
+    assert m.gray_to_rgb.proj.weight.shape[0] == (15 if adapter == "per_finger" else 3)
+    gray = torch.rand(4, 5, 192, 256) * 2 - 1
+    assert torch.equal(m.gray_to_rgb(gray), gray[:, :, None].expand(4, 5, 3, 192, 256))
+    # Each finger slot has its own adapter: changing finger 2's weights touches finger 2 only.
+    if adapter == "per_finger":
+        with torch.no_grad():
+            m.gray_to_rgb.proj.weight[6:9] *= 2.0
+        out = m.gray_to_rgb(gray)
+        assert torch.equal(out[:, [0, 1, 3, 4]], gray[:, [0, 1, 3, 4], None].expand(4, 4, 3, 192, 256))
+        assert torch.equal(out[:, 2], 2.0 * gray[:, 2, None].expand(4, 3, 192, 256))
 
 
 @pytest.mark.parametrize("variant", sorted(COMPRESSOR_VARIANTS))

@@ -132,6 +132,7 @@ class ModelConfig:
     video_chunk_frames: int = 9
     num_visual_views: int = 3
     tactile_mode: str = "compressed"  # "compressed": 2 hand views; "uncompressed": 10 fingertip views
+    tactile_adapter: str = "per_finger"  # gray->RGB 1x1 conv: "per_finger" (one per finger slot) or "shared"
     vae: VAEConfig = field(default_factory=VAEConfig)
     compressor: CompressorConfig = field(default_factory=CompressorConfig)
     dit: DiTConfig = field(default_factory=DiTConfig)
@@ -277,6 +278,8 @@ def validate_config(cfg: ModelConfig) -> None:
         )
     if cfg.tactile_mode not in ("compressed", "uncompressed"):
         raise ModelConfigError(f"tactile_mode={cfg.tactile_mode!r}; expected 'compressed' or 'uncompressed'")
+    if cfg.tactile_adapter not in ("per_finger", "shared"):
+        raise ModelConfigError(f"tactile_adapter={cfg.tactile_adapter!r}; expected 'per_finger' or 'shared'")
     if cfg.dit.tactile_future_input not in ("noise", "observed"):
         raise ModelConfigError(
             f"dit.tactile_future_input={cfg.dit.tactile_future_input!r}; expected 'noise' or 'observed'"

@@ -26,7 +26,7 @@ class DexTacWAM(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.vae, self.vae_source = build_vae(cfg)
-        self.gray_to_rgb = GrayToRGB()
+        self.gray_to_rgb = GrayToRGB(cfg.fingers_per_hand, per_finger=cfg.tactile_adapter == "per_finger")
         self.compressor = TactileCompressor(cfg)
         self.world_model = VisuoTactileWorldModel(cfg)
         self.action_expert = ActionExpert(cfg)
@@ -75,7 +75,7 @@ class DexTacWAM(nn.Module):
         nf = self.cfg.fingers_per_hand
         fing_u8 = as_uint8_tensor("fing_u8", fing_u8, (-1, nf, hh, ww))
         n = fing_u8.shape[0]
-        rgb = self.gray_to_rgb(_to_unit(fing_u8, self.device, self.vae_dtype).reshape(n * nf, 1, hh, ww))
+        rgb = self.gray_to_rgb(_to_unit(fing_u8, self.device, self.vae_dtype)).reshape(n * nf, 3, hh, ww)
         z = encode_mode(self.vae, rgb[:, :, None])
         return z.reshape(n, nf, *z.shape[1:])
 
@@ -85,7 +85,7 @@ class DexTacWAM(nn.Module):
         hh, ww = self.cfg.image_hw
         nf = self.cfg.fingers_per_hand
         fing_u8 = as_uint8_tensor("fing_u8", fing_u8, (nf, hh, ww))
-        rgb = self.gray_to_rgb(_to_unit(fing_u8, self.device, self.vae_dtype)[:, None])  # [5, 3, H, W]
+        rgb = self.gray_to_rgb(_to_unit(fing_u8, self.device, self.vae_dtype)[None])[0]  # [5, 3, H, W]
         clip = rgb[:, :, None].expand(nf, 3, self.cfg.video_chunk_frames, hh, ww)
         return encode_mode(self.vae, clip.contiguous())
 
@@ -96,8 +96,9 @@ class DexTacWAM(nn.Module):
         through the frozen encoder.
         """
         n, nf, t, hh, ww = gray.shape
-        x = gray.to(self.device, self.vae_dtype).reshape(n * nf * t, 1, hh, ww)
-        rgb = self.gray_to_rgb(x).reshape(n * nf, t, 3, hh, ww).permute(0, 2, 1, 3, 4)
+        x = gray.to(self.device, self.vae_dtype).permute(0, 2, 1, 3, 4).reshape(n * t, nf, hh, ww)
+        rgb = self.gray_to_rgb(x).view(n, t, nf, 3, hh, ww).permute(0, 2, 3, 1, 4, 5)
+        rgb = rgb.reshape(n * nf, 3, t, hh, ww)
         z = encode_mode(self.vae, rgb.contiguous())
         return z.reshape(n, nf, *z.shape[1:])
 

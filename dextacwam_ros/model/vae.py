@@ -83,11 +83,17 @@ def encode_mode(vae: AutoencoderKLLTXVideo, video: torch.Tensor) -> torch.Tensor
 
 
 class GrayToRGB(nn.Module):
-    """1x1 conv gray -> pseudo-RGB, initialised to an exact 3x channel repeat (paper Eq. 1)."""
+    """1x1 conv gray -> pseudo-RGB per finger, initialised to an exact 3x channel repeat (paper Eq. 1).
 
-    def __init__(self) -> None:
+    per_finger: one adapter per finger slot of a hand (grouped conv); otherwise one shared adapter.
+    """
+
+    def __init__(self, n_fingers: int, per_finger: bool = True) -> None:
         super().__init__()
-        self.proj = nn.Conv2d(1, 3, kernel_size=1, bias=True)
+        self.n_fingers = n_fingers
+        self.per_finger = per_finger
+        n = n_fingers if per_finger else 1
+        self.proj = nn.Conv2d(n, 3 * n, kernel_size=1, groups=n, bias=True)
         self.reset_to_replicate()
 
     def reset_to_replicate(self) -> None:
@@ -96,5 +102,8 @@ class GrayToRGB(nn.Module):
             self.proj.bias.zero_()
 
     def forward(self, gray: torch.Tensor) -> torch.Tensor:
-        """[N, 1, H, W] -> [N, 3, H, W]."""
-        return self.proj(gray)
+        """[N, F, H, W] gray (F = fingers of one hand, in layout order) -> [N, F, 3, H, W]."""
+        n, f, h, w = gray.shape
+        if self.per_finger:
+            return self.proj(gray).view(n, f, 3, h, w)
+        return self.proj(gray.reshape(n * f, 1, h, w)).view(n, f, 3, h, w)
