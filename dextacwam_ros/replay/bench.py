@@ -203,7 +203,7 @@ def write_section(text: str, doc: Path = DOC) -> None:
         new = old.rstrip("\n") + "\n\n" + text
     else:
         nxt = old.find("\n## ", start + len(HEADING))
-        new = old[:start] + text + ("" if nxt < 0 else old[nxt + 1:])
+        new = old[:start] + text.rstrip("\n") + "\n" + ("" if nxt < 0 else "\n" + old[nxt + 1:])
     doc.write_text(new if new.endswith("\n") else new + "\n", encoding="utf-8")
 
 
