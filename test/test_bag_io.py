@@ -200,6 +200,9 @@ def test_corrupted_chunk_is_reported_with_offset(tmp_path):
         with pytest.raises(BagCorruptError, match=rf"corrupted Chunk record .* at byte offset {off}"):
             for _ in bag.messages():
                 pass
+    with open_bag(path, recover=True) as bag:  # skips the damaged chunk, reads the others
+        n = sum(1 for _ in bag.messages())
+        assert 0 < n < 8700 and [d.offset for d in bag.defects] == [off]
 
 
 def test_not_a_bag_and_bad_metadata(tmp_path):

@@ -52,7 +52,8 @@ class McapSource:
         self.start_ns = 0
         self.end_ns = 0
         self.indexed = False
-        self.defect: BagCorruptError | None = None  # set in recover mode
+        self.defect: BagCorruptError | None = None  # first damage found while opening (recover mode)
+        self.skipped_chunks: list[BagCorruptError] = []  # damaged chunks skipped while reading (recover mode)
         self._chunk_indexes: list[ChunkIndex] = []
         self._linear_items: list[tuple[int, int]] = []  # (offset, opcode) of Chunk/Message records
         head = self._read_at(0, min(8, self.size))
@@ -233,9 +234,18 @@ class McapSource:
         while i < len(chunks) or heap:
             while i < len(chunks) and (not heap or chunks[i].message_start_time <= heap[0][0]):
                 ci = chunks[i]
-                for k, (t, pt, cid, data) in enumerate(self._messages_of(self._chunk_records(ci.chunk_start_offset), wanted)):
-                    heapq.heappush(heap, (t, ci.chunk_start_offset, k, pt, cid, data))
                 i += 1
+                try:
+                    records = self._chunk_records(ci.chunk_start_offset)
+                except BagCorruptError as exc:
+                    if not self.recover:
+                        raise
+                    self.skipped_chunks.append(exc)  # recover: lose this chunk's messages, keep going
+                    continue
+                for k, (t, pt, cid, data) in enumerate(self._messages_of(records, wanted)):
+                    heapq.heappush(heap, (t, ci.chunk_start_offset, k, pt, cid, data))
+            if not heap:
+                break
             t, _, _, pt, cid, data = heapq.heappop(heap)
             yield t, pt, names.get(cid, ""), data
 

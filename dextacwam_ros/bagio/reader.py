@@ -180,8 +180,11 @@ class BagReader:
 
     @property
     def defects(self) -> list[BagCorruptError]:
-        """Damage found while opening with recover=True (reading stops there)."""
-        return [s.defect for s in self.sources if s.defect is not None]
+        """Damage found with recover=True: at open (reading stops there) and damaged chunks skipped while reading."""
+        out = [s.defect for s in self.sources if s.defect is not None]
+        for s in self.sources:
+            out += getattr(s, "skipped_chunks", [])
+        return out
 
     def messages(self, topics: Iterable[str] | None = None) -> Iterator[BagMessage]:
         """Messages in log-time order; topics of unknown type are skipped and counted in `skipped`."""
