@@ -16,7 +16,7 @@ tactile_node:
     health.max_fill: 5
     health.max_blank_before_first: 15
     health.recover_frames: 3
-    health.frozen_frames: 0       # TODO(recorder noise): synthetic tactile frames are noise-free
+    health.frozen_frames: 30
     health.stale_timeout_s: 0.25
 
 compressor_node:
@@ -32,9 +32,10 @@ inference_node:
     checkpoint: ""
     seed: 42
     num_steps: 10
+    action_clip: 1.5              # normalised actions beyond +-1.5 (outside the data range) are clipped, counted
     mode: async
     sync_tol_s: 0.034
-    max_obs_age_s: 0.5
+    max_obs_age_s: 0.8            # the observation's age when inference starts (includes tactile compression)
     scheduler.margin_steps: 4
     scheduler.safety_factor: 1.25
     scheduler.cold_start_latency_s: 1.0

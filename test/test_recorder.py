@@ -76,7 +76,14 @@ def test_tactile_is_undeformed_in_free_space_and_deformed_at_the_contact(handove
                 touching = np.array([abs(f.z) > 0 for f in wr])
                 assert 0 < touching.sum() < len(touching), (hand, finger)
                 free = [im for im, t in zip(imgs, touching) if not t]
-                assert all(np.array_equal(free[0], im) for im in free)  # the reference image, every time
+                # undeformed: every free-space frame is the reference up to the +-1 LED flicker ...
+                assert all(np.abs(im.astype(int) - free[0]).max() <= 2 for im in free)
+                # ... and the sensor is live: never more than 3 bit-identical frames in a row
+                run = longest = 1
+                for a, b in zip(free, free[1:]):
+                    run = run + 1 if np.array_equal(a, b) else 1
+                    longest = max(longest, run)
+                assert longest <= 3, longest
                 u, v = params["contact_uv"][LAY.finger_index(hand, finger)]
                 for im, t in zip(imgs, touching):
                     if t:

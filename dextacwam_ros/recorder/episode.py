@@ -138,7 +138,7 @@ def make_episode_bag(
             # tactile + wrenches
             for (h, f), topic in lay.tactile_topics().items():
                 ct = st.contacts[(h, f)]
-                img = tactile[(h, f)].render(ct)
+                img = tactile[(h, f)].render(ct, k)
                 fid = f"{h}_{f}_tactile"
                 if tac_comp:
                     emit(tactile_compressed_topic(topic), ma.array_to_compressed(img, "png", t_ns, fid, types=ts), "tactile")

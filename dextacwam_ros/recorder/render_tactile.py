@@ -1,8 +1,11 @@
 """Marker-grid tactile images (vision-based fingertip sensor, mono8 240x320 native).
 
-Free space: the undeformed reference image, identical every frame. In contact the markers near the
-contact centre shift with the shear and grow with the pressure (Gaussian falloff), and the gel
-brightens where it is pressed.
+Free space: the undeformed reference image. In contact the markers near the contact centre shift
+with the shear and grow with the pressure (Gaussian falloff), and the gel brightens where it is
+pressed. A live sensor never returns bit-identical frames for long: its LED illumination beats
+against the frame rate, modelled as an offset cycling 0, +1, 0, -1 gray level every 3 frames in the
+LED's 16x16 px hot spot (position and phase seeded per sensor). That lets the stack tell a live
+sensor in free space from a frozen driver, and keeps the bag small (a few hundred pixels change).
 """
 
 from __future__ import annotations
@@ -23,6 +26,8 @@ class TactileRenderer:
 
     def __init__(self, hw: tuple[int, int], seed: int) -> None:
         rng = np.random.default_rng(seed)
+        self._phase = int(rng.integers(0, 4))
+        self._spot = (int(rng.integers(0, hw[0] - 16)), int(rng.integers(0, hw[1] - 16)))
         self.hw = h, w = hw
         yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
         r2 = ((xx - w / 2) / (w / 2)) ** 2 + ((yy - h / 2) / (h / 2)) ** 2
@@ -41,8 +46,23 @@ class TactileRenderer:
             cv2.circle(img, c, int(round(r * (1 << _SHIFT))), MARKER_GRAY, -1, lineType=cv2.LINE_AA, shift=_SHIFT)
         return img
 
-    def render(self, ct: Contact) -> np.ndarray:
-        """uint8 (H, W) image for a contact (the reference image when there is none)."""
+    def flicker(self, frame: int) -> int:
+        """Illumination offset (gray levels) of a frame: 0, +1, 0, -1, each held for 3 frames."""
+        return (0, 1, 0, -1)[(int(frame) // 3 + self._phase) % 4]
+
+    def render(self, ct: Contact, frame: int | None = None) -> np.ndarray:
+        """uint8 (H, W) image for a contact; with `frame`, the LED flicker of that frame is added."""
+        img = self._render(ct)
+        if frame is None:
+            return img
+        off = self.flicker(frame)
+        if off:
+            y, x = self._spot
+            patch = img[y:y + 16, x:x + 16].astype(np.int16) + off
+            img[y:y + 16, x:x + 16] = np.clip(patch, 0, 255).astype(np.uint8)
+        return img
+
+    def _render(self, ct: Contact) -> np.ndarray:
         if not ct.active:
             return self.reference.copy()
         cu, cv_ = ct.center_uv
