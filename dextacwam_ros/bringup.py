@@ -72,6 +72,8 @@ class Bringup:
         # (spinning workers of one process starve the others: 2-3x slower inference measured here).
         env.update(OMP_NUM_THREADS=threads, MKL_NUM_THREADS=threads, DEXTACWAM_TORCH_THREADS=threads,
                    OMP_WAIT_POLICY=env.get("OMP_WAIT_POLICY", "PASSIVE"))
+        if spec.spin_priority:
+            env.setdefault("DEXTACWAM_SPIN_PRIORITY", str(spec.spin_priority))
         log_path = self.log_dir / f"{name}.log"
         fh = open(log_path, "wb")  # noqa: SIM115 - owned by the child for its lifetime
         proc = subprocess.Popen(self.command(spec, extra), stdout=fh, stderr=subprocess.STDOUT, env=env,

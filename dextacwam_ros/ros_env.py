@@ -11,13 +11,17 @@ def configure_ros_env(env: MutableMapping[str, str] | None = None, domain_id: in
     """Keep discovery on this host, use Fast DDS's large-data transport, make ament find the venv.
 
     - ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST: DDS traffic never leaves the machine.
-    - FASTDDS_BUILTIN_TRANSPORTS=LARGE_DATA: shared memory + TCP for big images/latents (a 640x480
-      image at 30 Hz: ~3 ms instead of ~13 ms with the default UDP transport; REFERENCE.md D).
+    - FASTDDS_DEFAULT_PROFILES_FILE=params/fastdds.xml: shared memory with a 16 MB segment, big UDP
+      buffers, 50 ms heartbeats (see the file for the measurement behind it), unless the user set a
+      profile or FASTDDS_BUILTIN_TRANSPORTS already.
     - AMENT_PREFIX_PATH gains sys.prefix so ament_index finds the pip-installed packages.
     """
+    from dextacwam_ros.layout import params_dir
+
     env = os.environ if env is None else env
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    env.setdefault("FASTDDS_BUILTIN_TRANSPORTS", "LARGE_DATA")
+    if "FASTDDS_BUILTIN_TRANSPORTS" not in env:
+        env.setdefault("FASTDDS_DEFAULT_PROFILES_FILE", str(params_dir() / "fastdds.xml"))
     prefixes = [p for p in env.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
     if sys.prefix not in prefixes:
         prefixes.append(sys.prefix)

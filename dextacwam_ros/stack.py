@@ -21,13 +21,17 @@ class NodeSpec:
     role: str                 # one line: what the process does
     core: bool = True         # part of the five-node stack (else a tool started on request)
     torch_threads: int = 1    # OMP/MKL threads given to the process
+    spin_priority: int = 0    # SCHED_FIFO priority of the spin (message) thread where permitted; 0: normal
 
 
 # Start order matters only for readiness: consumers first, so no early message is lost.
 NODES: tuple[NodeSpec, ...] = (
     NodeSpec("executor_node", "dextacwam_ros.nodes.executor_node", "30 Hz chunk executor: latency matching, blending, clamps, hold"),
-    NodeSpec("inference_node", "dextacwam_ros.nodes.inference_node", "world-model/action server: asynchronous 54-step chunk inference", torch_threads=2),
-    NodeSpec("compressor_node", "dextacwam_ros.nodes.compressor_node", "tactile compression: gray->RGB, frozen VAE, finger- and pose-aware compressor"),
+    NodeSpec("inference_node", "dextacwam_ros.nodes.inference_node", "world-model/action server: asynchronous 54-step chunk inference", torch_threads=2,
+             spin_priority=20),
+    # compressor and inference run one after the other (request -> latents -> chunk): both may use both cores
+    NodeSpec("compressor_node", "dextacwam_ros.nodes.compressor_node", "tactile compression: gray->RGB, frozen VAE, finger- and pose-aware compressor", torch_threads=2,
+             spin_priority=20),
     NodeSpec("tactile_node", "dextacwam_ros.nodes.tactile_node", "tactile-image ingestion: 10 fingertips -> 2 synchronised hand stacks, health"),
     NodeSpec("camera_node", "dextacwam_ros.nodes.camera_node", "camera ingestion: decode, RGB 192x256 antialiased"),
     NodeSpec("monitor_node", "dextacwam_ros.nodes.monitor_node", "latency/health report and command recording to a bag", core=False),
@@ -85,7 +89,7 @@ def render_launch() -> str:
         "    actions = [",
         "        DeclareLaunchArgument('params_file', default_value=os.path.join(share, 'params', 'stack.yaml')),",
         "        DeclareLaunchArgument('bag', default_value='', description='bag to replay (empty: live robot)'),",
-        "        SetEnvironmentVariable('FASTDDS_BUILTIN_TRANSPORTS', 'LARGE_DATA'),",
+        "        SetEnvironmentVariable('FASTDDS_DEFAULT_PROFILES_FILE', os.path.join(share, 'params', 'fastdds.xml')),",
         "        SetEnvironmentVariable('OMP_WAIT_POLICY', 'PASSIVE'),",
         "    ]",
     ]
@@ -101,7 +105,7 @@ def render_launch() -> str:
                 f"    actions.append(Node(package='dextacwam_ros', executable='{s.name}', name='{s.name}',",
                 "                        parameters=[params], output='screen',",
                 f"                        additional_env={{'OMP_NUM_THREADS': '{s.torch_threads}', "
-                f"'DEXTACWAM_TORCH_THREADS': '{s.torch_threads}'}}))",
+                f"'DEXTACWAM_TORCH_THREADS': '{s.torch_threads}', 'DEXTACWAM_SPIN_PRIORITY': '{s.spin_priority}'}}))",
             ]
     lines += ["    return LaunchDescription(actions)", ""]
     return "\n".join(lines)

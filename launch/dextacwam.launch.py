@@ -19,24 +19,24 @@ def generate_launch_description():
     actions = [
         DeclareLaunchArgument('params_file', default_value=os.path.join(share, 'params', 'stack.yaml')),
         DeclareLaunchArgument('bag', default_value='', description='bag to replay (empty: live robot)'),
-        SetEnvironmentVariable('FASTDDS_BUILTIN_TRANSPORTS', 'LARGE_DATA'),
+        SetEnvironmentVariable('FASTDDS_DEFAULT_PROFILES_FILE', os.path.join(share, 'params', 'fastdds.xml')),
         SetEnvironmentVariable('OMP_WAIT_POLICY', 'PASSIVE'),
     ]
     actions.append(Node(package='dextacwam_ros', executable='executor_node', name='executor_node',
                         parameters=[params], output='screen',
-                        additional_env={'OMP_NUM_THREADS': '1', 'DEXTACWAM_TORCH_THREADS': '1'}))
+                        additional_env={'OMP_NUM_THREADS': '1', 'DEXTACWAM_TORCH_THREADS': '1', 'DEXTACWAM_SPIN_PRIORITY': '0'}))
     actions.append(Node(package='dextacwam_ros', executable='inference_node', name='inference_node',
                         parameters=[params], output='screen',
-                        additional_env={'OMP_NUM_THREADS': '2', 'DEXTACWAM_TORCH_THREADS': '2'}))
+                        additional_env={'OMP_NUM_THREADS': '2', 'DEXTACWAM_TORCH_THREADS': '2', 'DEXTACWAM_SPIN_PRIORITY': '20'}))
     actions.append(Node(package='dextacwam_ros', executable='compressor_node', name='compressor_node',
                         parameters=[params], output='screen',
-                        additional_env={'OMP_NUM_THREADS': '1', 'DEXTACWAM_TORCH_THREADS': '1'}))
+                        additional_env={'OMP_NUM_THREADS': '2', 'DEXTACWAM_TORCH_THREADS': '2', 'DEXTACWAM_SPIN_PRIORITY': '20'}))
     actions.append(Node(package='dextacwam_ros', executable='tactile_node', name='tactile_node',
                         parameters=[params], output='screen',
-                        additional_env={'OMP_NUM_THREADS': '1', 'DEXTACWAM_TORCH_THREADS': '1'}))
+                        additional_env={'OMP_NUM_THREADS': '1', 'DEXTACWAM_TORCH_THREADS': '1', 'DEXTACWAM_SPIN_PRIORITY': '0'}))
     actions.append(Node(package='dextacwam_ros', executable='camera_node', name='camera_node',
                         parameters=[params], output='screen',
-                        additional_env={'OMP_NUM_THREADS': '1', 'DEXTACWAM_TORCH_THREADS': '1'}))
+                        additional_env={'OMP_NUM_THREADS': '1', 'DEXTACWAM_TORCH_THREADS': '1', 'DEXTACWAM_SPIN_PRIORITY': '0'}))
     actions.append(Node(package='dextacwam_ros', executable='bag_replay', name='bag_replay',
                         parameters=[params, {'bag': bag}], output='screen',
                         condition=IfCondition(PythonExpression(["'", bag, "' != ''"]))))

@@ -44,7 +44,7 @@ inference_node:
 executor_node:
   ros__parameters:
     blend_steps: 5
-    max_chunk_age_s: 1.0
+    max_chunk_age_s: 1.5          # tiny model on a 2-core CPU: obs->chunk is ~0.6-1.2 s; lower it on a GPU host
     max_trans_m_per_tick: 0.02
     max_rot_rad_per_tick: 0.1
     max_hand_rad_per_tick: 0.15

@@ -156,3 +156,29 @@ def model_ready(probe: Probe) -> Callable[[], bool]:
         return False
 
     return pred
+
+
+def rewrite_bag(src: Path, dst: Path, edit: Callable[[str, float, Any], Any]) -> None:
+    """Copy a bag, passing every message through edit(topic, t_rel_s, rclpy_msg) -> msg | None.
+
+    A faulty recording (blank finger, frozen camera, ...) made from a good one: the faults come in
+    through a bag, like every other input of these tests.
+    """
+    import importlib
+
+    from rclpy.serialization import deserialize_message
+
+    from dextacwam_ros.bagio import BagWriter, open_bag
+
+    classes: dict[str, Any] = {}
+    with open_bag(src) as bag, BagWriter(dst, overwrite=True) as out:
+        t0 = None
+        for m in bag.messages():
+            cls = classes.get(m.msgtype)
+            if cls is None:
+                pkg, _, name = m.msgtype.split("/")
+                cls = classes[m.msgtype] = getattr(importlib.import_module(f"{pkg}.msg"), name)
+            t0 = m.log_time_ns if t0 is None else t0
+            msg = edit(m.topic, (m.log_time_ns - t0) / 1e9, deserialize_message(m.rawdata, cls))
+            if msg is not None:  # None drops the message (a sensor going silent)
+                out.write(m.topic, msg, m.log_time_ns)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 import threading
 from typing import Any
 
@@ -14,9 +15,12 @@ import msg_adapters as ma
 from dextacwam_ros.core.timing import LatencyMonitor
 from dextacwam_ros.layout import Layout, load_layout
 
-# Sensor streams: reliable keep-last. With Fast DDS's LARGE_DATA transport this is the low-latency
-# choice; BEST_EFFORT over the default UDP transport lost most large messages (REFERENCE.md D).
+# Sensor streams: reliable keep-last, over the shared-memory profile in params/fastdds.xml
+# (BEST_EFFORT over the default UDP transport lost most large messages: REFERENCE.md D).
 SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.RELIABLE)
+# Joint states and EE poses: a deep queue. They are small, and a gap in them breaks the anchor /
+# state interpolation, while a process busy with the model may not take messages for a while.
+STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
 # Chunks: keep the last two so a late-joining executor still gets the newest one.
 CHUNK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2, reliability=ReliabilityPolicy.RELIABLE)
@@ -29,15 +33,42 @@ LEVEL_NAMES = ma.LEVEL_NAMES
 stamp_ns = ma.time_to_ns  # header.stamp -> int ns
 
 
+class SharedLatency:
+    """LatencyMonitor shared by a node's callback, worker and timer threads (one lock)."""
+
+    def __init__(self, window: int) -> None:
+        self._m = LatencyMonitor(window)
+        self._lock = threading.Lock()
+
+    def record(self, stage: str, value_ms: float) -> None:
+        with self._lock:
+            self._m.record(stage, value_ms)
+
+    def count(self, name: str, n: int = 1) -> None:
+        with self._lock:
+            self._m.count(name, n)
+
+    def counter(self, name: str) -> int:
+        with self._lock:
+            return self._m.counter(name)
+
+    def snapshot(self) -> dict[str, float]:
+        with self._lock:
+            return self._m.snapshot()
+
+
 class StackNode(Node):
     """A node of the stack: layout, declared parameters, /dextacwam/latency and /diagnostics."""
 
     def __init__(self, name: str, diag_period_s: float = 0.5) -> None:
         super().__init__(name)
+        # The spin thread shares the GIL with model / worker threads: hand it over every 1 ms instead
+        # of 5 ms, or a busy worker delays message callbacks enough for keep-last queues to overflow.
+        sys.setswitchinterval(float(self.declare("gil_switch_interval_s", 0.001, "Python GIL switch interval, s")))
         layout_file = self.declare("layout_file", "", "layout YAML (empty: the package's params/layout.yaml)")
         self.layout: Layout = load_layout(layout_file or None)
         window = self.declare("latency_window", 300, "samples per sliding latency window")
-        self.latency = LatencyMonitor(window)
+        self.latency = SharedLatency(window)
         self._health_lock = threading.Lock()
         self._health: dict[str, tuple[int, str, dict[str, Any]]] = {}
         lay = self.layout
@@ -46,6 +77,26 @@ class StackNode(Node):
         self.create_timer(diag_period_s, self._publish_diagnostics)
         self.finished = False
 
+    # -- callbacks never kill the node ------------------------------------------------------------
+    def _guard(self, fn: Any, what: str) -> Any:
+        """Wrap a callback: an unexpected exception is counted and reported, the node keeps running."""
+
+        def guarded(*args: Any) -> Any:
+            try:
+                return fn(*args)
+            except Exception as exc:  # noqa: BLE001 - the point: report, count, stay alive
+                self.latency.count("callback_errors")
+                self.set_health("internal", ma.ERROR, f"{what}: {type(exc).__name__}: {exc}")
+                return None
+
+        return guarded
+
+    def create_subscription(self, msg_type: Any, topic: str, callback: Any, qos: Any, **kw: Any) -> Any:  # type: ignore[override]
+        return super().create_subscription(msg_type, topic, self._guard(callback, f"callback on {topic}"), qos, **kw)
+
+    def create_timer(self, period_s: float, callback: Any, **kw: Any) -> Any:  # type: ignore[override]
+        return super().create_timer(period_s, self._guard(callback, f"timer {getattr(callback, '__name__', '')}"), **kw)
+
     # -- parameters ---------------------------------------------------------------------------
     def declare(self, name: str, default: Any, description: str) -> Any:
         """Declare a ROS parameter with a description and return its value."""
@@ -53,6 +104,18 @@ class StackNode(Node):
         return self.get_parameter(name).value
 
     # -- time -----------------------------------------------------------------------------------
+    def model_dtype(self, name: str) -> Any:
+        """torch dtype for the model compute: 'float32', 'bfloat16', or 'auto' (bf16 where the CPU has it)."""
+        import torch
+
+        if name == "auto":
+            native = self.device_name == "cpu" and bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+            return torch.bfloat16 if native or self.device_name.startswith("cuda") else torch.float32
+        try:
+            return {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}[name]
+        except KeyError:
+            raise ValueError(f"{self.get_name()}: dtype must be auto, float32, bfloat16 or float16, got {name!r}") from None
+
     def now_ns(self) -> int:
         return int(self.get_clock().now().nanoseconds)
 

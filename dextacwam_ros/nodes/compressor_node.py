@@ -29,7 +29,7 @@ from dextacwam_ros.core.norm_table import load_norm_table
 from dextacwam_ros.core.observation import ObservationIncomplete, newest_pair
 from dextacwam_ros.core.sync import StampBuffer
 from dextacwam_ros.layout import params_dir
-from dextacwam_ros.nodes.common import SENSOR_QOS, StackNode, stamp_ns
+from dextacwam_ros.nodes.common import SENSOR_QOS, STATE_QOS, StackNode, stamp_ns
 from dextacwam_ros.nodes.runner import run_node
 
 
@@ -42,11 +42,13 @@ class CompressorNode(StackNode):
         self.checkpoint = p("checkpoint", "", "safetensors checkpoint; empty: seeded model from config")
         self.model_seed = p("model_seed", 0, "seed for building the model from config")
         self.device = p("device", "cpu", "torch device")
+        self.dtype_name = p("dtype", "auto", "model compute dtype: auto (bf16 where the CPU/GPU has it), float32, bfloat16")
         self.norm_stats = p("norm_stats", "", "normalisation table (hand pose z-score) when the checkpoint has none")
         self.mode = p("mode", "on_request", "'on_request' (when the inference node asks) or 'continuous'")
         self.max_rate_hz = p("max_rate_hz", 10.0, "continuous mode: at most this many updates per second")
         self.max_age_s = p("max_age_s", 0.3, "a tactile stack older than this is not compressed (STALE)")
         self.joint_tol_s = p("joint_tol_s", 0.05, "max |joint_state - tactile| stamp difference for the hand pose")
+        self.request_wait_s = p("request_wait_s", 0.2, "on a request, wait this long for a fresh capture and its joint state")
         if self.mode not in ("on_request", "continuous"):
             raise ValueError(f"compressor_node: mode must be 'on_request' or 'continuous', got {self.mode!r}")
         self.hands = list(lay.hands)
@@ -63,7 +65,7 @@ class CompressorNode(StackNode):
         self.pub_timing = {h: self.create_publisher(DiagnosticArray, lay.topic("tactile_latent_timing", hand=h), 10) for h in self.hands}
         for h in self.hands:
             self.create_subscription(Image, lay.topic("tactile", hand=h), lambda m, h=h: self._on_stack(h, m), SENSOR_QOS)
-        self.create_subscription(JointState, lay.topic("joint_states"), self._on_joints, SENSOR_QOS)
+        self.create_subscription(JointState, lay.topic("joint_states"), self._on_joints, STATE_QOS)
         self.create_subscription(Header, lay.topic("tactile_latent_request"), self._on_request, 10)
         self.set_health("model", ma.WARN, "loading")
         self._worker = threading.Thread(target=self._work, name="compressor", daemon=False)
@@ -84,7 +86,9 @@ class CompressorNode(StackNode):
         else:
             model = build_model(load_model_config(self.model_config), seed=int(self.model_seed))
             src = f"seeded model from config '{self.model_config}' (no checkpoint)"
-        self.model = model.to(self.device)
+        self.device_name = str(self.device)
+        dtype = self.model_dtype(self.dtype_name)
+        self.model = model.to(self.device).set_compute_dtype(dtype)  # the VAE stays float32
         self.t_lat = int(model.cfg.t_lat)
         table = load_norm_table(self.norm_stats or params_dir() / "norm_stats_default.yaml", self.layout)
         if stats is not None and getattr(stats, "hand_pose_mean", None) is not None:
@@ -101,6 +105,7 @@ class CompressorNode(StackNode):
     # -- subscriptions --------------------------------------------------------------------------
     def _on_stack(self, hand: str, msg: Image) -> None:
         t = stamp_ns(msg.header.stamp)
+        self.latency.record("tactile_stack_lag_ms", (self.now_ns() - t) / 1e6)
         try:
             stack = ma.image_to_fingers(msg)
             if stack.shape != (len(self.layout.fingers), *self.layout.image_hw):
@@ -129,8 +134,10 @@ class CompressorNode(StackNode):
             self.latency.count("joint_states.rejected")
             self.set_health("input/joint_states", ma.ERROR, str(exc))
             return
+        t = stamp_ns(msg.header.stamp)
+        self.latency.record("joint_state_lag_ms", (self.now_ns() - t) / 1e6)
         with self._lock:
-            self.joints.push(stamp_ns(msg.header.stamp), q)
+            self.joints.push(t, q)
 
     def _on_request(self, _msg: Header) -> None:
         self.latency.count("requests")
@@ -152,35 +159,48 @@ class CompressorNode(StackNode):
                 continue
             self._requested.clear()
             t0 = time.perf_counter()
-            self._update_all()
+            # A request means "the next fresh capture": if it (or its joint state) is not here yet,
+            # wait for it up to request_wait_s instead of leaving the request unanswered.
+            while not self._update_all(final=time.perf_counter() - t0 >= self.request_wait_s) and not self._stop.is_set():
+                time.sleep(0.005)
             if self.mode == "continuous":
                 time.sleep(max(0.0, min_period - (time.perf_counter() - t0)))
 
-    def _update_all(self) -> None:
-        """Compress the newest left/right stacks of one capture (stamps within pair_tol)."""
+    def _update_all(self, final: bool = True) -> bool:
+        """Compress the newest left/right stacks of one capture (stamps within pair_tol).
+
+        Returns False when it should be retried (not final and the capture or hand pose may still be
+        in flight); True when done, published or refused (refusals are counted and reported)."""
         now = self.now_ns()
         n_h = len(self.layout.joints[f"{self.hands[0]}_hand"])
         with self._lock:
             try:
                 t_pair, matched = newest_pair([self.stacks[h] for h in self.hands], self.hands, self.pair_tol_ns)
             except ObservationIncomplete as exc:
+                if not final:
+                    return False
                 self.latency.count(f"{exc.stream}.{exc.reason.lower()}")
                 self.set_health(exc.stream, ma.STALE, f"cannot compress: {exc}")
-                return
+                return True
             jt = self.joints.nearest(t_pair, int(self.joint_tol_s * 1e9))
             fresh = t_pair > self._done_stamp
         if not fresh:
+            if not final:
+                return False
             self.latency.count("no_new_stacks")
-            return
+            self.set_health("tactile", ma.STALE, "no new tactile capture since the last latents")
+            return True
         age = now - t_pair
         if age > self.max_age_s * 1e9:
             self.latency.count("stale")
             self.set_health("tactile", ma.STALE, f"newest tactile stacks are {age / 1e6:.0f} ms old")
-            return
+            return True
         if jt is None:
+            if not final:
+                return False
             self.latency.count("no_hand_pose")
             self.set_health("tactile", ma.STALE, "no joint state near the tactile stamp (hand pose unknown)")
-            return
+            return True
         for i, (hand, m) in enumerate(zip(self.hands, matched)):
             t_c = time.perf_counter()
             z = self._compress_hand(i, m.item, jt[1][i * n_h:(i + 1) * n_h], m.t_ns)
@@ -194,6 +214,7 @@ class CompressorNode(StackNode):
         with self._lock:
             self._done_stamp = t_pair
         self.set_health("tactile", ma.OK, "compressing")
+        return True
 
     def _check_future_shortcut(self) -> bool:
         """At deployment the future clip is the current frame repeated 9 times. Through a causal VAE

@@ -27,7 +27,7 @@ from dextacwam_ros.core.errors import InputError
 from dextacwam_ros.core.executor import ChunkExecutor, ExecStatus, ExecutorParams, Rejected
 from dextacwam_ros.core.pose_history import PoseHistory
 from dextacwam_ros.core.timing import PeriodicSchedule
-from dextacwam_ros.nodes.common import CHUNK_QOS, COMMAND_QOS, SENSOR_QOS, StackNode, stamp_ns
+from dextacwam_ros.nodes.common import CHUNK_QOS, COMMAND_QOS, STATE_QOS, StackNode, stamp_ns
 from dextacwam_ros.nodes.runner import run_node
 
 _PARAM_DOCS = {
@@ -77,8 +77,8 @@ class ExecutorNode(StackNode):
         self.create_subscription(MultiDOFJointTrajectory, lay.topic("chunk_arms"), lambda m: self._on_part("arms", m), CHUNK_QOS)
         self.create_subscription(JointTrajectory, lay.topic("chunk_hands"), lambda m: self._on_part("hands", m), CHUNK_QOS)
         for h in lay.hands:
-            self.create_subscription(PoseStamped, lay.topic("ee_pose", hand=h), lambda m, h=h: self._on_pose(h, m), SENSOR_QOS)
-        self.create_subscription(JointState, lay.topic("joint_states"), self._on_joints, SENSOR_QOS)
+            self.create_subscription(PoseStamped, lay.topic("ee_pose", hand=h), lambda m, h=h: self._on_pose(h, m), STATE_QOS)
+        self.create_subscription(JointState, lay.topic("joint_states"), self._on_joints, STATE_QOS)
         self.set_health("executor", ma.WARN, "waiting for the first chunk")
         self._thread = threading.Thread(target=self._loop, name="executor_tick", daemon=False)
         self._thread.start()
@@ -180,9 +180,9 @@ class ExecutorNode(StackNode):
         while not self._stop.is_set():
             now = self.now_ns()
             if not sched.is_due(now):
-                wait = sched.sleep_ns(now) / 1e9
-                # sleep most of the wait, then short naps: wakes within ~0.1 ms of the tick
-                time.sleep(wait - 0.001 if wait > 0.002 else min(wait, 0.0002))
+                # one sleep to the deadline: with SCHED_FIFO the wake-up is within ~0.1 ms; no
+                # spinning (a spinning real-time thread would starve this process's spin thread)
+                time.sleep(sched.sleep_ns(now) / 1e9)
                 continue
             missed = sched.advance(now)
             if missed < 0:

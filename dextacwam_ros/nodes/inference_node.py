@@ -26,7 +26,7 @@ from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
 import msg_adapters as ma
 from dextacwam_ros.core import se3
 from dextacwam_ros.core.chunk import chunk_from_action
-from dextacwam_ros.core.errors import ChunkRejected
+from dextacwam_ros.core.errors import ChunkRejected, PoseUnavailable
 from dextacwam_ros.core.memory import MemoryWindow
 from dextacwam_ros.core.norm_table import load_norm_table
 from dextacwam_ros.core.observation import (
@@ -36,7 +36,7 @@ from dextacwam_ros.core.preprocess import state_vector
 from dextacwam_ros.core.scheduler import InferenceScheduler, SchedulerParams
 from dextacwam_ros.core.sync import StampBuffer
 from dextacwam_ros.layout import params_dir
-from dextacwam_ros.nodes.common import CHUNK_QOS, SENSOR_QOS, StackNode, stamp_ns
+from dextacwam_ros.nodes.common import CHUNK_QOS, SENSOR_QOS, STATE_QOS, StackNode, stamp_ns
 from dextacwam_ros.nodes.runner import run_node
 
 
@@ -51,15 +51,19 @@ class InferenceNode(StackNode):
         self.seed = p("seed", 42, "noise seed of the chunk predictor (fixed: same input -> same chunk)")
         self.num_steps = p("num_steps", 10, "action denoising steps (Euler flow matching)")
         self.device = p("device", "cpu", "torch device (cpu, cuda)")
+        self.dtype_name = p("dtype", "auto", "model compute dtype: auto (bf16 where the CPU/GPU has it), float32, bfloat16")
         self.norm_stats = p("norm_stats", "", "normalisation table YAML when the checkpoint has none (empty: params/norm_stats_default.yaml)")
         self.cameras = list(p("cameras", list(lay.cameras), "camera views the model uses, in model order"))
         self.task_id = p("task_id", 0, "task index for the task embedding")
         self.mode = p("mode", "async", "'async' (start early, from measured latency) or 'synchronous' (infer, then play the whole chunk: the authors' client)")
         self.sync_tol_s = p("sync_tol_s", 0.034, "max |camera - tactile| stamp difference (one tactile frame period)")
-        self.max_obs_age_s = p("max_obs_age_s", 0.5, "observations older than this are refused (STALE)")
+        self.max_obs_age_s = p("max_obs_age_s", 0.8, "observations older than this are refused (STALE)")
         self.pose_max_gap_s = p("pose_max_gap_s", 0.1, "max gap between EE pose samples to interpolate over")
         self.latent_timeout_s = p("latent_timeout_s", 1.0, "a latent request unanswered this long is retried")
+        self.input_wait_s = p("input_wait_s", 0.15, "wait this long for camera/joint/pose data up to t_obs still in flight")
         self.warmup_runs = p("warmup_runs", 2, "predictions run at start-up before reporting ready")
+        self.action_clip = p("action_clip", 1.5, "clip normalised actions to +-this before denormalising "
+                             "(1 = the training data's 1st..99th percentile; 0: off); clipped values are counted")
         sched = SchedulerParams.from_dict({
             k: p(f"scheduler.{k}", v, d) for k, v, d in (
                 ("margin_steps", 4, "new chunk must land this many steps before the current one ends"),
@@ -87,6 +91,7 @@ class InferenceNode(StackNode):
         self.current_chunk_pub_ns: int | None = None
         self.chunk_id = 0
         self.ready = False
+        self._busy = False
         self.refusals: dict[str, int] = {}
 
         self.pub_arms = self.create_publisher(MultiDOFJointTrajectory, lay.topic("chunk_arms"), CHUNK_QOS)
@@ -99,8 +104,8 @@ class InferenceNode(StackNode):
             self.create_subscription(Image, lay.topic("tactile_latent", hand=h), lambda m, h=h: self._on_latent(h, m), SENSOR_QOS)
             self.create_subscription(DiagnosticArray, lay.topic("tactile_latent_timing", hand=h),
                                      lambda m, h=h: self._on_latent_timing(h, m), 10)
-            self.create_subscription(PoseStamped, lay.topic("ee_pose", hand=h), lambda m, h=h: self._on_pose(h, m), SENSOR_QOS)
-        self.create_subscription(JointState, lay.topic("joint_states"), self._on_joints, SENSOR_QOS)
+            self.create_subscription(PoseStamped, lay.topic("ee_pose", hand=h), lambda m, h=h: self._on_pose(h, m), STATE_QOS)
+        self.create_subscription(JointState, lay.topic("joint_states"), self._on_joints, STATE_QOS)
         self.set_health("model", ma.WARN, "loading")
         self.create_timer(0.01, self._tick)
         self._worker = threading.Thread(target=self._work, name="inference", daemon=False)
@@ -123,7 +128,9 @@ class InferenceNode(StackNode):
             cfg = load_model_config(self.model_config)
             model = build_model(cfg, seed=int(self.model_seed))
             source = f"seeded model from config '{self.model_config}' (seed {self.model_seed}, no checkpoint: untrained weights)"
-        self.model = model.to(self.device)
+        self.device_name = str(self.device)
+        dtype = self.model_dtype(self.dtype_name)
+        self.model = model.to(self.device).set_compute_dtype(dtype)  # the VAE stays float32
         self.cfg = model.cfg
         self.predictor = ChunkPredictor(self.model, num_steps=int(self.num_steps), seed=int(self.seed))
         from dextacwam_ros.model import NormStats
@@ -213,6 +220,7 @@ class InferenceNode(StackNode):
             self.latency.count("joint_states.rejected")
             self.set_health("input/joint_states", ma.ERROR, str(exc))
             return
+        self.latency.record("joint_state_lag_ms", (self.now_ns() - t) / 1e6)
         with self._lock:
             self._push(self.joint_buf, t, q, "joint_states")
 
@@ -236,6 +244,8 @@ class InferenceNode(StackNode):
         now = self.now_ns()
         with self._lock:
             pending = self._request_sent_ns
+        if self._busy:
+            return  # one inference at a time; the next request is decided when it is done
         if pending is not None:
             if now - pending > self.latent_timeout_s * 1e9:
                 self.latency.count("latent_request_timeouts")
@@ -249,7 +259,7 @@ class InferenceNode(StackNode):
             end = None if self.current_chunk_pub_ns is None else self.current_chunk_pub_ns + self.layout.chunk_len * self.layout.period_ns
             due = end is None or now >= end
         else:
-            due = self.scheduler.should_start(now, self.current_chunk_t0, busy=False)
+            due = self.scheduler.should_start(now, self.current_chunk_t0, busy=self._busy)
         if due:
             with self._lock:
                 self._request_sent_ns = now
@@ -272,7 +282,7 @@ class InferenceNode(StackNode):
         self.ready = True
         self.set_health("model", ma.OK, f"ready: {self.source}")
         while not self._stop.is_set():
-            self._wake.wait(0.1)
+            self._wake.wait(0.1 if self._request_sent_ns is None else 0.01)
             self._wake.clear()
             with self._lock:
                 pending = self._request_sent_ns
@@ -289,7 +299,11 @@ class InferenceNode(StackNode):
                 continue
             with self._lock:
                 self._request_sent_ns = None
-            self._infer(pending, *inputs)
+            self._busy = True
+            try:
+                self._infer(pending, *inputs)
+            finally:
+                self._busy = False
 
     def _assemble(self, request_ns: int) -> tuple[Any, ...]:
         """Newest observation answering the request, or WAITING until both latents arrived."""
@@ -301,13 +315,30 @@ class InferenceNode(StackNode):
                 raise ObservationIncomplete("tactile_latent", "WAITING", "")
             now = self.now_ns()
             check_fresh(t_obs, now, int(self.max_obs_age_s * 1e9))
-            frames = [match_within(self.cam_buf[v], t_obs, self.tol_ns, f"camera/{v}").item for v in self.cameras]
-            q = match_within(self.joint_buf, t_obs, self.tol_ns, "joint_states").item
+            # Data stamped up to t_obs may still be in flight (or queued behind this process's
+            # callbacks): wait for it up to input_wait_s after the latents arrived, then refuse.
+            in_flight = now - max(m.item[1] for m in latents) < self.input_wait_s * 1e9
+
+            def need(buf: StampBuffer[Any], stream: str) -> Any:
+                try:
+                    return match_within(buf, t_obs, self.tol_ns, stream).item
+                except ObservationIncomplete:
+                    latest = buf.latest()
+                    if in_flight and (latest is None or latest[0] < t_obs):
+                        raise ObservationIncomplete(stream, "WAITING", "") from None
+                    raise
+
+            frames = [need(self.cam_buf[v], f"camera/{v}") for v in self.cameras]
+            q = need(self.joint_buf, "joint_states")
             gap = int(self.pose_max_gap_s * 1e9)
-            try:
-                T = {h: self.poses[h].at(t_obs, gap, edge_tol_ns=self.tol_ns) for h in lay.hands}
-            except Exception as exc:  # PoseUnavailable
-                raise ObservationIncomplete("ee_pose", "UNAVAILABLE", str(exc)) from exc
+            T = {}
+            for h in lay.hands:
+                try:
+                    T[h] = self.poses[h].at(t_obs, gap, edge_tol_ns=self.tol_ns)
+                except PoseUnavailable as exc:
+                    if in_flight and exc.reason == "OUTSIDE_RANGE" and "after" in exc.detail:
+                        raise ObservationIncomplete("ee_pose", "WAITING", "") from None
+                    raise ObservationIncomplete(f"ee_pose/{h}", "UNAVAILABLE", str(exc)) from exc
             compute = sum(self.latent_compute_ms.get((h, m.t_ns), 0.0) for h, m in zip(lay.hands, latents))
             recv = max(m.item[1] for m in latents)
         return t_obs, [m.item[0] for m in latents], frames, q, T, compute, recv
@@ -332,7 +363,13 @@ class InferenceNode(StackNode):
             obs = Observation(visual=visual, tactile=tactile, state=torch.from_numpy(s).float(), task=int(self.task_id))
             res = self.predictor.predict(obs)
         compute_ms = (time.perf_counter() - t_start) * 1e3
-        raw = self.stats.denormalize_action(res.actions)
+        a = res.actions
+        if self.action_clip > 0:
+            n_clip = int(np.count_nonzero(np.abs(a) > self.action_clip))
+            if n_clip:
+                self.latency.count("action_values_clipped", n_clip)
+                a = np.clip(a, -self.action_clip, self.action_clip)
+        raw = self.stats.denormalize_action(a)
         now = self.now_ns()
         self.chunk_id += 1
         try:

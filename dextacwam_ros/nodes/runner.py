@@ -37,6 +37,12 @@ def run_node(factory: Callable[[], Any], args: Sequence[str] | None = None, thre
     spin_error: list[BaseException] = []
 
     def _spin() -> None:
+        prio = int(os.environ.get("DEXTACWAM_SPIN_PRIORITY", "0"))
+        if prio > 0:  # message callbacks preempt this process's workers (and other processes)
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+            except (PermissionError, OSError):
+                print("[runner] no real-time priority for the spin thread", file=sys.stderr)
         try:
             executor.spin()
         except BaseException as exc:  # noqa: BLE001 - reported below, then shut down
