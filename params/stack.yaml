@@ -4,8 +4,12 @@
   ros__parameters:
     latency_window: 300          # samples per sliding latency window
 
+# The CPU demo runs the paper's V=3 setting (head camera + 2 tactile hand latents, 864 tokens,
+# params/model_tiny_head.yaml). With a GPU (or more cores): model_config tiny / paper and all three
+# cameras in camera_node.cameras and inference_node.cameras.
 camera_node:
   ros__parameters:
+    cameras: [head]
     transport: auto              # subscribe Image and CompressedImage; 'raw' / 'compressed' for one
     stale_after_s: 0.5
 
@@ -21,14 +25,15 @@ tactile_node:
 
 compressor_node:
   ros__parameters:
-    model_config: tiny
+    model_config: tiny_head
     checkpoint: ""
     mode: on_request
     max_age_s: 0.3
 
 inference_node:
   ros__parameters:
-    model_config: tiny
+    model_config: tiny_head
+    cameras: [head]
     checkpoint: ""
     seed: 42
     num_steps: 10

@@ -1,0 +1,54 @@
+# DexTacWAM, tiny scale, head camera only: the paper's compressed-tactile efficiency setting
+# (V = 3 views: head + 2 hand latents = 864 tokens), which is what the stack runs on a 2-core CPU.
+# Everything else is model_tiny.yaml; use model_tiny (3 cameras, 1440 tokens) where the CPU allows.
+name: tiny_head
+layout: null
+latent_channels: 128
+memory_frames: 4
+video_chunk_frames: 9
+num_visual_views: 1
+tactile_mode: compressed
+tactile_adapter: per_finger   # gray->RGB 1x1 conv per finger slot (or "shared": one for all)
+vae:                      # diffusers AutoencoderKLLTXVideo; same 32x spatial / 8x temporal compression
+  path: null              # local LTX VAE dir or .safetensors; null -> built from config with `seed`
+  seed: 0
+  block_out_channels: [8, 16, 32, 32]
+  layers_per_block: [1, 1, 1, 1, 1]
+  spatio_temporal_scaling: [true, true, true, false]
+  patch_size: 4
+  patch_size_t: 1
+  scaling_factor: 1.0
+compressor:               # authors' compressor sizes (they are small already)
+  variant: full
+  heads: 8
+  set_layers: 3
+  ffn_dim: 1024
+  pose_hidden: 128
+  st_blocks: 2
+  st_heads: 8
+  st_ffn_dim: 512
+dit:
+  path: null
+  num_layers: 4           # blocks 0 and 3 attend across views, 1 and 2 within each view
+  heads: 4
+  head_dim: 64            # width 256
+  caption_channels: 64
+  text_tokens: 4
+  num_tasks: 8
+  cross_view_every: 3
+  tactile_future_input: noise
+action:
+  heads: 4
+  head_dim: 32            # attention width 128 (the cross-attention over all view tokens is the cost)
+  width: 256              # residual width: must be >= the action width (226) so proj_out spans any velocity
+  ffn_mult: 4
+  kv_norm: true
+  kv_norm_eps: 1.0e-6
+loss:
+  lambda_v: 1.0
+  lambda_tau: 1.0
+  cond_noise: 0.1
+inference:
+  num_steps: 10
+  sigma_shift: 1.0
+  seed: 42
