@@ -51,7 +51,7 @@ class Probe:
         self.ctx = rclpy.context.Context()
         rclpy.init(context=self.ctx, signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node("test_probe", context=self.ctx)
-        self.lock = threading.Lock()
+        self.lock = threading.RLock()  # wait_for() predicates may call the query helpers
         self.diag: list[DiagEvent] = []
         self.latency: dict[str, dict[str, str]] = {}
         self.commands: list[tuple[float, np.ndarray]] = []

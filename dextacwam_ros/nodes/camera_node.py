@@ -34,22 +34,23 @@ class CameraNode(StackNode):
         kinds = [k for k in kinds if self.transport == "auto" or (self.transport == "raw") == (k[0] is Image)]
         for v in self.cameras:
             for msg_type, key in kinds:
-                self.create_subscription(msg_type, lay.topic(key, view=v), lambda m, v=v: self._on_image(v, m), SENSOR_QOS)
+                topic = lay.topic(key, view=v)
+                self.create_subscription(msg_type, topic, lambda m, v=v, t=topic: self._on_image(v, m, t), SENSOR_QOS)
             self.set_health(v, ma.STALE, "no frame yet")
         self.create_timer(0.25, self._check_stale)
         self._worker = threading.Thread(target=self._work, name="camera_worker", daemon=False)
         self._worker.start()
         self.get_logger().info(f"ingesting {self.cameras} ({self.transport}) -> {lay.image_hw[0]}x{lay.image_hw[1]} rgb8")
 
-    def _on_image(self, view: str, msg: Image | CompressedImage) -> None:
-        self.slots.put(view, (msg, self.now_ns()))
+    def _on_image(self, view: str, msg: Image | CompressedImage, topic: str) -> None:
+        self.slots.put(view, (msg, self.now_ns(), topic))
 
     def _work(self) -> None:
         while not self.slots.closed:
-            for view, (msg, recv_ns) in self.slots.take_all().items():
-                self._process(view, msg, recv_ns)
+            for view, (msg, recv_ns, topic) in self.slots.take_all().items():
+                self._process(view, msg, recv_ns, topic)
 
-    def _process(self, view: str, msg: Image | CompressedImage, recv_ns: int) -> None:
+    def _process(self, view: str, msg: Image | CompressedImage, recv_ns: int, topic: str) -> None:
         t0 = time.perf_counter()
         t_ns = stamp_ns(msg.header.stamp)
         verdict = self.order[view].check(t_ns)
@@ -61,7 +62,7 @@ class CameraNode(StackNode):
             self.rejected[view] += 1
             return
         try:
-            rgb = ma.compressed_to_rgb(msg) if isinstance(msg, CompressedImage) else ma.image_to_rgb(msg)
+            rgb = ma.compressed_to_rgb(msg, topic) if isinstance(msg, CompressedImage) else ma.image_to_rgb(msg, topic)
             out = to_model_image(rgb, self.layout.image_hw)
         except (ma.ImageFormatError, ValueError) as exc:
             self.rejected[view] += 1

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 import threading
+import time
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -70,7 +71,8 @@ class StackNode(Node):
         window = self.declare("latency_window", 300, "samples per sliding latency window")
         self.latency = SharedLatency(window)
         self._health_lock = threading.Lock()
-        self._health: dict[str, tuple[int, str, dict[str, Any]]] = {}
+        self._health: dict[str, tuple[int, str, dict[str, Any], float]] = {}
+        self.health_hold_s = float(self.declare("health_hold_s", 2.0, "a WARN/ERROR/STALE stays on /diagnostics at least this long"))
         lay = self.layout
         self.pub_latency = self.create_publisher(DiagnosticArray, lay.topic("latency"), DIAG_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, lay.topic("diagnostics"), DIAG_QOS)
@@ -121,10 +123,17 @@ class StackNode(Node):
 
     # -- health ---------------------------------------------------------------------------------
     def set_health(self, component: str, level: int, message: str, **values: Any) -> None:
-        """Set the status of one component (e.g. a camera, a hand); published on /diagnostics."""
+        """Set the status of one component (e.g. a camera, a hand); published on /diagnostics.
+
+        A WARN/ERROR/STALE is held for `health_hold_s` before a milder status may replace it, so a
+        single bad message is still visible on /diagnostics (published at 2 Hz) after the next good one.
+        """
+        now = time.monotonic()
         with self._health_lock:
             prev = self._health.get(component)
-            self._health[component] = (level, message, values)
+            if prev is not None and level < prev[0] and now - prev[3] < self.health_hold_s:
+                return
+            self._health[component] = (level, message, values, now)
         if prev is None or prev[0] != level or prev[1] != message:
             text = f"{component}: {LEVEL_NAMES.get(level, level)} {message}"
             # rclpy forbids one call site logging at different severities: two call sites
@@ -148,7 +157,7 @@ class StackNode(Node):
             items = list(self._health.items())
         statuses = [
             ma.make_status(f"dextacwam/{name}/{comp}", level, msg, {k: str(v) for k, v in vals.items()}, hardware_id=name)
-            for comp, (level, msg, vals) in items
+            for comp, (level, msg, vals, _t) in items
         ]
         if statuses:
             self.pub_diag.publish(ma.make_diagnostic_array(statuses, now))
