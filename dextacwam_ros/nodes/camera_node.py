@@ -67,7 +67,7 @@ class CameraNode(StackNode):
         except (ma.ImageFormatError, ValueError) as exc:
             self.rejected[view] += 1
             self.latency.count(f"{view}.rejected_bad_image")
-            self.set_health(view, ma.ERROR, f"bad image: {exc}")
+            self.set_health(view, ma.ERROR, f"bad image: {exc}", sticky=True)
             return
         self.pubs[view].publish(ma.array_to_image(out, "rgb8", t_ns, frame_id=msg.header.frame_id))
         now = self.now_ns()

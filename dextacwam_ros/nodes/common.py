@@ -71,7 +71,7 @@ class StackNode(Node):
         window = self.declare("latency_window", 300, "samples per sliding latency window")
         self.latency = SharedLatency(window)
         self._health_lock = threading.Lock()
-        self._health: dict[str, tuple[int, str, dict[str, Any], float]] = {}
+        self._health: dict[str, tuple[int, str, dict[str, Any], float, bool]] = {}
         self.health_hold_s = float(self.declare("health_hold_s", 2.0, "a WARN/ERROR/STALE stays on /diagnostics at least this long"))
         lay = self.layout
         self.pub_latency = self.create_publisher(DiagnosticArray, lay.topic("latency"), DIAG_QOS)
@@ -122,18 +122,19 @@ class StackNode(Node):
         return int(self.get_clock().now().nanoseconds)
 
     # -- health ---------------------------------------------------------------------------------
-    def set_health(self, component: str, level: int, message: str, **values: Any) -> None:
+    def set_health(self, component: str, level: int, message: str, sticky: bool = False, **values: Any) -> None:
         """Set the status of one component (e.g. a camera, a hand); published on /diagnostics.
 
-        A WARN/ERROR/STALE is held for `health_hold_s` before a milder status may replace it, so a
-        single bad message is still visible on /diagnostics (published at 2 Hz) after the next good one.
+        sticky=True (a bad message, an event rather than a state): the status is held for
+        `health_hold_s` before a milder one may replace it, so a single bad message is still visible on
+        /diagnostics (published at 2 Hz) after the next good one. State statuses are reported as they are.
         """
         now = time.monotonic()
         with self._health_lock:
             prev = self._health.get(component)
-            if prev is not None and level < prev[0] and now - prev[3] < self.health_hold_s:
+            if prev is not None and prev[4] and level < prev[0] and now - prev[3] < self.health_hold_s:
                 return
-            self._health[component] = (level, message, values, now)
+            self._health[component] = (level, message, values, now, sticky)
         if prev is None or prev[0] != level or prev[1] != message:
             text = f"{component}: {LEVEL_NAMES.get(level, level)} {message}"
             # rclpy forbids one call site logging at different severities: two call sites
@@ -154,10 +155,15 @@ class StackNode(Node):
         lat = ma.make_status(f"dextacwam/{name}", ma.OK, "latency", values, hardware_id=name)
         self.pub_latency.publish(ma.make_diagnostic_array([lat], now))
         with self._health_lock:
+            mono = time.monotonic()
+            for comp, (level, msg, vals, t_set, sticky) in list(self._health.items()):
+                if sticky and level > ma.OK and mono - t_set >= self.health_hold_s:  # an event, not repeated
+                    self._health[comp] = (ma.OK, f"no problem in the last {self.health_hold_s:g} s (last: {msg})",
+                                          {}, mono, False)
             items = list(self._health.items())
         statuses = [
             ma.make_status(f"dextacwam/{name}/{comp}", level, msg, {k: str(v) for k, v in vals.items()}, hardware_id=name)
-            for comp, (level, msg, vals, _t) in items
+            for comp, (level, msg, vals, _t, _sticky) in items
         ]
         if statuses:
             self.pub_diag.publish(ma.make_diagnostic_array(statuses, now))

@@ -112,7 +112,7 @@ class CompressorNode(StackNode):
                 raise ma.ImageFormatError(f"tactile/{hand}: expected [5, {self.layout.image_hw}], got {stack.shape}")
         except ma.MsgAdapterError as exc:
             self.latency.count(f"{hand}.rejected_bad_image")
-            self.set_health(f"input/{hand}", ma.ERROR, str(exc))
+            self.set_health(f"input/{hand}", ma.ERROR, str(exc), sticky=True)
             return
         with self._lock:
             v = self.stacks[hand].push(t, stack)
@@ -132,7 +132,7 @@ class CompressorNode(StackNode):
             q = ma.joint_state_to_vector(msg, names)
         except ma.MsgAdapterError as exc:
             self.latency.count("joint_states.rejected")
-            self.set_health("input/joint_states", ma.ERROR, str(exc))
+            self.set_health("input/joint_states", ma.ERROR, str(exc), sticky=True)
             return
         t = stamp_ns(msg.header.stamp)
         self.latency.record("joint_state_lag_ms", (self.now_ns() - t) / 1e6)

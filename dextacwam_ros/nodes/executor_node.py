@@ -89,7 +89,7 @@ class ExecutorNode(StackNode):
             T = ma.pose_to_matrix(msg)
         except ma.MsgAdapterError as exc:
             self.latency.count(f"ee_pose_{hand}.rejected")
-            self.set_health(f"input/ee_pose_{hand}", ma.ERROR, str(exc))
+            self.set_health(f"input/ee_pose_{hand}", ma.ERROR, str(exc), sticky=True)
             return
         with self._lock:
             verdict = self.poses[hand].add(stamp_ns(msg.header.stamp), T)
@@ -98,7 +98,7 @@ class ExecutorNode(StackNode):
                     self.exec.set_measured(hand, T, self.now_ns())
                 except InputError as exc:
                     self.latency.count(f"ee_pose_{hand}.rejected")
-                    self.set_health(f"input/ee_pose_{hand}", ma.ERROR, str(exc))
+                    self.set_health(f"input/ee_pose_{hand}", ma.ERROR, str(exc), sticky=True)
         if verdict != "ok":
             self.latency.count(f"ee_pose_{hand}.{verdict}")
 
@@ -107,7 +107,7 @@ class ExecutorNode(StackNode):
             q = ma.joint_state_to_vector(msg, self.layout.hand_joint_names)
         except ma.MsgAdapterError as exc:
             self.latency.count("joint_states.rejected")
-            self.set_health("input/joint_states", ma.ERROR, str(exc))
+            self.set_health("input/joint_states", ma.ERROR, str(exc), sticky=True)
             return
         with self._lock:
             self.exec.set_measured_hand_q(q, self.now_ns())
@@ -158,7 +158,7 @@ class ExecutorNode(StackNode):
 
     def _rejected(self, reason: str, detail: str) -> None:
         self.latency.count(f"rejected.{reason}")
-        self.set_health("chunks", ma.WARN, f"chunk refused ({reason}): {detail}")
+        self.set_health("chunks", ma.WARN, f"chunk refused ({reason}): {detail}", sticky=True)
 
     # -- tick loop ------------------------------------------------------------------------------
     def _raise_priority(self) -> None:

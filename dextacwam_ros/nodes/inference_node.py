@@ -182,7 +182,7 @@ class InferenceNode(StackNode):
                 raise ma.ImageFormatError(f"{view}: expected rgb8 {self.layout.image_hw}, got {msg.encoding} {rgb.shape}")
         except ma.ImageFormatError as exc:
             self.latency.count(f"{view}.rejected_bad_image")
-            self.set_health(f"input/{view}", ma.ERROR, str(exc))
+            self.set_health(f"input/{view}", ma.ERROR, str(exc), sticky=True)
             return
         with self._lock:
             self._push(self.cam_buf[view], t, rgb, view)
@@ -197,7 +197,7 @@ class InferenceNode(StackNode):
             require_finite(f"tactile_latent/{hand}", z)
         except (ma.MsgAdapterError, ObservationIncomplete) as exc:
             self.latency.count(f"latent_{hand}.rejected")
-            self.set_health(f"input/latent_{hand}", ma.ERROR, str(exc))
+            self.set_health(f"input/latent_{hand}", ma.ERROR, str(exc), sticky=True)
             return
         with self._lock:
             self._push(self.latent_buf[hand], t, (z, recv), f"latent_{hand}")
@@ -218,7 +218,7 @@ class InferenceNode(StackNode):
             q = ma.joint_state_to_vector(msg, self.layout.all_joint_names)
         except ma.MsgAdapterError as exc:
             self.latency.count("joint_states.rejected")
-            self.set_health("input/joint_states", ma.ERROR, str(exc))
+            self.set_health("input/joint_states", ma.ERROR, str(exc), sticky=True)
             return
         self.latency.record("joint_state_lag_ms", (self.now_ns() - t) / 1e6)
         with self._lock:
@@ -229,7 +229,7 @@ class InferenceNode(StackNode):
             T = ma.pose_to_matrix(msg)
         except (ma.MsgAdapterError, se3.PoseError) as exc:
             self.latency.count(f"ee_pose_{hand}.rejected")
-            self.set_health(f"input/ee_pose_{hand}", ma.ERROR, str(exc))
+            self.set_health(f"input/ee_pose_{hand}", ma.ERROR, str(exc), sticky=True)
             return
         with self._lock:
             verdict = self.poses[hand].add(stamp_ns(msg.header.stamp), T)

@@ -67,7 +67,7 @@ class TactileNode(StackNode):
             frame = tactile_to_model(gray, self.layout.image_hw)
         except (ma.ImageFormatError, ValueError) as exc:
             self.latency.count(f"{hand}.{finger}.rejected_bad_image")
-            self.set_health(f"{hand}/{finger}", ma.ERROR, f"bad tactile image: {exc}")
+            self.set_health(f"{hand}/{finger}", ma.ERROR, f"bad tactile image: {exc}", sticky=True)
             return
         with self._lock:
             use, state = self.health[hand].update(finger, t, frame)
@@ -76,6 +76,8 @@ class TactileNode(StackNode):
                 return
             if state == HealthState.DEGRADED:
                 self.latency.count(f"{hand}.{finger}.filled")
+                # report at once: a short gap may be over before the next periodic report
+                self.set_health(hand, diagnostic_level(state), "degraded: short gap filled", sticky=True, worst_finger=finger)
             verdict = self.assembler[hand].push(finger, t, use)
             if verdict == "restart":
                 self.last_pub_ns[hand] = -1
