@@ -1,0 +1,69 @@
+"""Stream faults recorded into a bag and replayed through the whole stack: one camera stops for
+two seconds (inference pauses with STALE naming it, then resumes), and duplicate / out-of-order
+stamps on it later (rejected and counted, never used)."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+import msg_adapters as ma
+from stack_harness import DEMO_BAG, Probe, model_ready, rewrite_bag, start_stack
+
+pytestmark = pytest.mark.timeout(400)
+
+GAP = (3.0, 5.0)               # head camera silent
+DUP_FRAMES = {190, 191, 192}   # head camera: these frames repeat the stamp of frame 189
+BACK_FRAMES = {230, 231}       # head camera: these go 100 ms back in time
+
+
+def _faults():
+    state = {"n": 0, "last": None}
+
+    def edit(topic: str, t: float, msg):
+        if topic != "/cameras/head/image_raw":
+            return msg
+        n = state["n"]
+        state["n"] += 1
+        if GAP[0] <= t < GAP[1]:
+            return None
+        if n in DUP_FRAMES and state["last"] is not None:
+            msg.header.stamp = state["last"]
+        elif n in BACK_FRAMES:
+            msg.header.stamp = ma.ns_to_time(ma.time_to_ns(msg.header.stamp) - 100_000_000)
+        else:
+            state["last"] = msg.header.stamp
+        return msg
+
+    return edit
+
+
+def test_camera_gap_pauses_inference_and_bad_stamps_are_rejected(tmp_path):
+    bag = tmp_path / "stream_faults"
+    rewrite_bag(DEMO_BAG, bag, _faults())
+    b = start_stack(tmp_path)
+    probe = Probe()
+    try:
+        probe.wait_for(model_ready(probe), 150, "inference node ready")
+        t0 = time.monotonic()
+        b.start("bag_replay", [f"bag:={bag}"])
+        infer = "dextacwam/inference_node/inference"
+        probe.wait_for(lambda: any(d.name == infer and d.level == ma.STALE and "camera/head" in d.message
+                                   for d in probe.diag if d.t > t0), 20, "inference STALE naming camera/head")
+        t_stale = next(d.t for d in probe.diag if d.name == infer and d.level == ma.STALE and "camera/head" in d.message
+                       and d.t > t0)
+        probe.wait_for(lambda: any(d.name == "dextacwam/camera_node/head" and d.level == ma.STALE
+                                   for d in probe.diag if d.t > t0), 10, "camera_node reporting head STALE")
+        probe.wait_for(lambda: any(t > t_stale + 0.5 for t in probe.chunks), 15, "chunks again after the camera returned")
+
+        def counted(key):
+            with probe.lock:
+                return float(probe.latency.get("camera_node", {}).get(key, 0))
+
+        probe.wait_for(lambda: counted("head.rejected_duplicate") >= len(DUP_FRAMES), 15, "duplicates counted")
+        probe.wait_for(lambda: counted("head.rejected_out_of_order") >= len(BACK_FRAMES), 15, "out-of-order counted")
+        assert not b.dead(), [c.name for c in b.dead()]
+    finally:
+        b.stop(grace_s=5.0)
+        probe.close()
