@@ -63,6 +63,7 @@ def render(a: dict, s: dict, bag: Path) -> str:
         ("obs -> chunk p50 / p95 (ms), incl. tactile compression", lambda r: f"{_f(r['summary']['obs_to_chunk_ms.p50'], 0)} / {_f(r['summary']['obs_to_chunk_ms.p95'], 0)}"),
         ("  model compute p50 (ms): compressor + encode + WM + action", lambda r: _f(r["summary"]["model_compute_ms.p50"], 0)),
         ("  not model compute p50 (ms)", lambda r: _f(r["summary"]["obs_to_chunk_non_model_ms.p50"], 1)),
+        ("    of which before the latents arrive / after (ms)", lambda r: f"{_f(r['summary'].get('non_model_before_latents_ms.p50'), 1)} / {_f(r['summary'].get('non_model_after_latents_ms.p50'), 1)}"),
         ("  world model / cached action steps / visual encode p50 (ms)", lambda r: f"{_f(r['summary']['world_model_ms.p50'], 0)} / {_f(r['summary']['action_steps_ms.p50'], 0)} / {_f(r['summary']['visual_encode_ms.p50'], 0)}"),
         ("  tactile compression compute p50 (ms, per hand)", lambda r: _f(r["summary"]["compress_compute_ms.p50"], 0)),
         ("chunk -> first command p50 (ms)", lambda r: _f(r["summary"]["chunk_to_first_command_ms.p50"], 1)),

@@ -26,7 +26,10 @@ class NodeSpec:
 
 # Start order matters only for readiness: consumers first, so no early message is lost.
 NODES: tuple[NodeSpec, ...] = (
-    NodeSpec("executor_node", "dextacwam_ros.nodes.executor_node", "30 Hz chunk executor: latency matching, blending, clamps, hold"),
+    # executor: its spin thread holds the executor lock while offering a chunk; at real-time priority it
+    # is not preempted there while the (higher-priority) tick thread waits for the lock
+    NodeSpec("executor_node", "dextacwam_ros.nodes.executor_node", "30 Hz chunk executor: latency matching, blending, clamps, hold",
+             spin_priority=40),
     NodeSpec("inference_node", "dextacwam_ros.nodes.inference_node", "world-model/action server: asynchronous 54-step chunk inference", torch_threads=2,
              spin_priority=20),
     # compressor and inference run one after the other (request -> latents -> chunk): both may use both cores

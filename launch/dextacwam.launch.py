@@ -24,7 +24,7 @@ def generate_launch_description():
     ]
     actions.append(Node(package='dextacwam_ros', executable='executor_node', name='executor_node',
                         parameters=[params], output='screen',
-                        additional_env={'OMP_NUM_THREADS': '1', 'DEXTACWAM_TORCH_THREADS': '1', 'DEXTACWAM_SPIN_PRIORITY': '0'}))
+                        additional_env={'OMP_NUM_THREADS': '1', 'DEXTACWAM_TORCH_THREADS': '1', 'DEXTACWAM_SPIN_PRIORITY': '40'}))
     actions.append(Node(package='dextacwam_ros', executable='inference_node', name='inference_node',
                         parameters=[params], output='screen',
                         additional_env={'OMP_NUM_THREADS': '2', 'DEXTACWAM_TORCH_THREADS': '2', 'DEXTACWAM_SPIN_PRIORITY': '20'}))

@@ -397,6 +397,10 @@ class InferenceNode(StackNode):
         self.latency.record("action_steps_ms", res.timings_ms.get("action_steps", float("nan")))
         self.latency.record("tactile_to_latent_ms", tactile_pipeline)
         self.latency.record("obs_to_chunk_non_model_ms", obs_to_chunk - compute_ms - latent_compute_ms)
+        # where the non-model part goes: before the latents arrive (tactile ingest, waiting for the
+        # capture, transport) and after (worker wake-up, assembly, conversion, publishing)
+        self.latency.record("non_model_before_latents_ms", tactile_pipeline - latent_compute_ms)
+        self.latency.record("non_model_after_latents_ms", (pub_ns - latent_recv_ns) / 1e6 - compute_ms)
         self.latency.count("chunks_published")
         self.set_health("inference", ma.OK, f"chunk {self.chunk_id}: obs->chunk {obs_to_chunk:.0f} ms")
 

@@ -36,6 +36,8 @@ HEADLINE = (
     ("obs_to_chunk_ms.p95", "inference_node", "obs_to_chunk_ms.p95"),
     ("model_compute_ms.p50", "inference_node", "model_compute_ms.p50"),
     ("obs_to_chunk_non_model_ms.p50", "inference_node", "obs_to_chunk_non_model_ms.p50"),
+    ("non_model_before_latents_ms.p50", "inference_node", "non_model_before_latents_ms.p50"),
+    ("non_model_after_latents_ms.p50", "inference_node", "non_model_after_latents_ms.p50"),
     ("world_model_ms.p50", "inference_node", "world_model_ms.p50"),
     ("action_steps_ms.p50", "inference_node", "action_steps_ms.p50"),
     ("visual_encode_ms.p50", "inference_node", "visual_encode_ms.p50"),
