@@ -63,9 +63,9 @@ def run_node(factory: Callable[[], Any], args: Sequence[str] | None = None, thre
                 node.on_shutdown()
             except Exception as exc:  # noqa: BLE001
                 print(f"[{getattr(node, 'get_name', lambda: '?')()}] on_shutdown failed: {exc}", file=sys.stderr)
-        executor.shutdown(timeout_sec=2.0)
+        executor.shutdown(timeout_sec=1.0)
         if spinner.is_alive() or spinner.ident is not None:
-            spinner.join(timeout=3.0)
+            spinner.join(timeout=1.5)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
