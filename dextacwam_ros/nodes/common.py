@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 import threading
 import time
@@ -106,6 +107,39 @@ class StackNode(Node):
         return self.get_parameter(name).value
 
     # -- time -----------------------------------------------------------------------------------
+    # -- the model (inference and compressor nodes) ---------------------------------------------
+    def declare_model_params(self) -> None:
+        """The parameters that say which model a node runs (the same in every model node)."""
+        p = self.declare
+        self.model_config = p("model_config", "tiny", "model config name (params/model_<name>.yaml) or YAML path")
+        self.checkpoint = p("checkpoint", "", "safetensors checkpoint; empty: build the seeded model from config")
+        self.model_seed = p("model_seed", 0, "seed for building the model from config (no checkpoint)")
+        self.device_name = str(p("device", "cpu", "torch device (cpu, cuda)"))
+        self.dtype_name = p("dtype", "auto", "model compute dtype: auto (bf16 where the CPU/GPU has it), float32, bfloat16")
+        self.norm_stats = p("norm_stats", "", "normalisation table YAML when the checkpoint has none "
+                            "(empty: params/norm_stats_default.yaml)")
+
+    def load_model(self) -> tuple[Any, Any, str]:
+        """(model on its device and compute dtype, checkpoint stats or None, where it came from)."""
+        import torch
+
+        from dextacwam_ros.model import build_model, load_checkpoint, load_model_config
+
+        threads = int(os.environ.get("DEXTACWAM_TORCH_THREADS", "0"))
+        if threads > 0:
+            torch.set_num_threads(threads)
+        stats = None
+        if self.checkpoint:
+            model, stats, info = load_checkpoint(self.checkpoint, strict=True)
+            source = f"checkpoint {self.checkpoint} ({info})"
+        else:
+            model = build_model(load_model_config(self.model_config), seed=int(self.model_seed))
+            source = (f"seeded model from config '{self.model_config}' (seed {self.model_seed}, "
+                      "no checkpoint: untrained weights)")
+        dtype = self.model_dtype(self.dtype_name)
+        model = model.to(self.device_name).set_compute_dtype(dtype)  # the VAE stays float32
+        return model, stats, f"{source}, {str(dtype).replace('torch.', '')} on {self.device_name}"
+
     def model_dtype(self, name: str) -> Any:
         """torch dtype for the model compute: 'float32', 'bfloat16', or 'auto' (bf16 where the CPU has it)."""
         import torch

@@ -13,7 +13,6 @@ is not spent on latents nobody uses) or `continuous` (every new stack, up to max
 
 from __future__ import annotations
 
-import os
 import threading
 import time
 from typing import Any
@@ -38,12 +37,7 @@ class CompressorNode(StackNode):
         super().__init__("compressor_node")
         lay = self.layout
         p = self.declare
-        self.model_config = p("model_config", "tiny", "model config name or YAML path")
-        self.checkpoint = p("checkpoint", "", "safetensors checkpoint; empty: seeded model from config")
-        self.model_seed = p("model_seed", 0, "seed for building the model from config")
-        self.device = p("device", "cpu", "torch device")
-        self.dtype_name = p("dtype", "auto", "model compute dtype: auto (bf16 where the CPU/GPU has it), float32, bfloat16")
-        self.norm_stats = p("norm_stats", "", "normalisation table (hand pose z-score) when the checkpoint has none")
+        self.declare_model_params()
         self.mode = p("mode", "on_request", "'on_request' (when the inference node asks) or 'continuous'")
         self.max_rate_hz = p("max_rate_hz", 10.0, "continuous mode: at most this many updates per second")
         self.max_age_s = p("max_age_s", 0.3, "a tactile stack older than this is not compressed (STALE)")
@@ -72,24 +66,8 @@ class CompressorNode(StackNode):
         self._worker.start()
 
     def _load(self) -> None:
-        import torch
-
-        from dextacwam_ros.model import build_model, load_checkpoint, load_model_config
-
-        threads = int(os.environ.get("DEXTACWAM_TORCH_THREADS", "0"))
-        if threads > 0:
-            torch.set_num_threads(threads)
-        stats = None
-        if self.checkpoint:
-            model, stats, info = load_checkpoint(self.checkpoint, strict=True)
-            src = f"checkpoint {self.checkpoint} ({info})"
-        else:
-            model = build_model(load_model_config(self.model_config), seed=int(self.model_seed))
-            src = f"seeded model from config '{self.model_config}' (no checkpoint)"
-        self.device_name = str(self.device)
-        dtype = self.model_dtype(self.dtype_name)
-        self.model = model.to(self.device).set_compute_dtype(dtype)  # the VAE stays float32
-        self.t_lat = int(model.cfg.t_lat)
+        self.model, stats, src = self.load_model()
+        self.t_lat = int(self.model.cfg.t_lat)
         table = load_norm_table(self.norm_stats or params_dir() / "norm_stats_default.yaml", self.layout)
         if stats is not None and getattr(stats, "hand_pose_mean", None) is not None:
             self.pose_mean, self.pose_std = float(stats.hand_pose_mean), float(stats.hand_pose_std)

@@ -11,7 +11,6 @@ the observation time.
 
 from __future__ import annotations
 
-import os
 import threading
 import time
 from typing import Any
@@ -45,14 +44,9 @@ class InferenceNode(StackNode):
         super().__init__("inference_node")
         lay = self.layout
         p = self.declare
-        self.model_config = p("model_config", "tiny", "model config name (params/model_<name>.yaml) or YAML path")
-        self.checkpoint = p("checkpoint", "", "safetensors checkpoint; empty: build the seeded model from config")
-        self.model_seed = p("model_seed", 0, "seed for building the model from config (no checkpoint)")
         self.seed = p("seed", 42, "noise seed of the chunk predictor (fixed: same input -> same chunk)")
         self.num_steps = p("num_steps", 10, "action denoising steps (Euler flow matching)")
-        self.device = p("device", "cpu", "torch device (cpu, cuda)")
-        self.dtype_name = p("dtype", "auto", "model compute dtype: auto (bf16 where the CPU/GPU has it), float32, bfloat16")
-        self.norm_stats = p("norm_stats", "", "normalisation table YAML when the checkpoint has none (empty: params/norm_stats_default.yaml)")
+        self.declare_model_params()
         self.cameras = list(p("cameras", list(lay.cameras), "camera views the model uses, in model order"))
         self.task_id = p("task_id", 0, "task index for the task embedding")
         self.mode = p("mode", "async", "'async' (start early, from measured latency) or 'synchronous' (infer, then play the whole chunk: the authors' client)")
@@ -113,28 +107,11 @@ class InferenceNode(StackNode):
 
     # -- model ----------------------------------------------------------------------------------
     def _load_model(self) -> None:
-        import torch
+        from dextacwam_ros.model import ChunkPredictor, NormStats
 
-        from dextacwam_ros.model import ChunkPredictor, build_model, load_checkpoint, load_model_config
-
-        threads = int(os.environ.get("DEXTACWAM_TORCH_THREADS", "0"))
-        if threads > 0:
-            torch.set_num_threads(threads)
-        stats = None
-        if self.checkpoint:
-            model, stats, info = load_checkpoint(self.checkpoint, strict=True)
-            source = f"checkpoint {self.checkpoint} ({info})"
-        else:
-            cfg = load_model_config(self.model_config)
-            model = build_model(cfg, seed=int(self.model_seed))
-            source = f"seeded model from config '{self.model_config}' (seed {self.model_seed}, no checkpoint: untrained weights)"
-        self.device_name = str(self.device)
-        dtype = self.model_dtype(self.dtype_name)
-        self.model = model.to(self.device).set_compute_dtype(dtype)  # the VAE stays float32
-        self.cfg = model.cfg
+        self.model, stats, source = self.load_model()
+        self.cfg = self.model.cfg
         self.predictor = ChunkPredictor(self.model, num_steps=int(self.num_steps), seed=int(self.seed))
-        from dextacwam_ros.model import NormStats
-
         if stats is not None:
             self.stats = stats
             stats_src = "checkpoint"
