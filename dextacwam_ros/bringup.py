@@ -74,6 +74,8 @@ class Bringup:
                    OMP_WAIT_POLICY=env.get("OMP_WAIT_POLICY", "PASSIVE"))
         if spec.spin_priority:
             env.setdefault("DEXTACWAM_SPIN_PRIORITY", str(spec.spin_priority))
+        if spec.worker_priority:
+            env.setdefault("DEXTACWAM_WORKER_PRIORITY", str(spec.worker_priority))
         log_path = self.log_dir / f"{name}.log"
         fh = open(log_path, "wb")  # noqa: SIM115 - owned by the child for its lifetime
         proc = subprocess.Popen(self.command(spec, extra), stdout=fh, stderr=subprocess.STDOUT, env=env,
@@ -155,6 +157,25 @@ def merge_overrides(params_file: Path, node: str, kvs: list[str]) -> dict:
     return data
 
 
+def replay_topics(bag: Path, params_file: Path, overrides: dict[str, list[str]]) -> list[str]:
+    """The bag's topics that the stack subscribes to (the configured cameras, fingertips, joint
+    states, EE poses). Replaying the others (unused cameras, wrenches, recorded commands) only costs
+    CPU: on the 2-core demo machine the two unused 30 Hz wrist cameras alone added ~40 % to the
+    observation->chunk latency (docs/architecture.md)."""
+    from dextacwam_ros.bagio import open_bag
+    from dextacwam_ros.layout import load_layout
+
+    cam = merge_overrides(params_file, "camera_node", overrides.get("camera_node", []))
+    cameras = cam["camera_node"]["ros__parameters"].get("cameras")
+    wanted = load_layout().robot_input_topics(tuple(cameras) if cameras else None)
+    with open_bag(bag) as b:
+        present = set(b.topics())
+    chosen = [t for t in wanted if t in present]
+    if not chosen:
+        raise SystemExit(f"[bringup] {bag} holds none of the stack's input topics {wanted}; it has {sorted(present)}")
+    return chosen
+
+
 class ReadyWatcher:
     """Watches /diagnostics (from this process) for the inference node reporting ready."""
 
@@ -203,6 +224,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--bag", type=Path, help="bag to replay through the stack (default: none, live topics)")
     ap.add_argument("--rate", type=float, default=1.0, help="bag replay rate factor")
     ap.add_argument("--loop", action="store_true", help="loop the bag")
+    ap.add_argument("--all-topics", action="store_true",
+                    help="replay every topic of the bag (default: only the robot topics the stack subscribes to)")
     ap.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds of replay (0: end of bag)")
     ap.add_argument("--record", type=Path, help="write the executed commands and chunks to this rosbag2 (MCAP) directory")
     ap.add_argument("--report", type=Path, help="write the latency report (JSON) here")
@@ -271,6 +294,9 @@ def run(a: argparse.Namespace) -> int:
         replay = None
         if a.bag:
             extra = [f"bag:={a.bag.resolve()}", f"rate:={a.rate}", f"loop:={'true' if a.loop else 'false'}"]
+            if not a.all_topics:
+                topics = replay_topics(a.bag, a.params, overrides)
+                extra.append("topics:=[" + ",".join(f"'{t}'" for t in topics) + "]")
             replay = b.start("bag_replay", extra)
             print(f"[bringup] replaying {a.bag} at {a.rate}x", flush=True)
         t_replay = time.monotonic()

@@ -112,6 +112,19 @@ class Layout:
     def camera_topics(self, cameras: tuple[str, ...] | None = None) -> dict[str, str]:
         return {v: self.topic("camera_raw", view=v) for v in (cameras or self.cameras)}
 
+    def robot_input_topics(self, cameras: tuple[str, ...] | None = None) -> list[str]:
+        """Every robot topic the five nodes subscribe to (camera raw + compressed, fingertip raw +
+        compressed, joint states, EE poses): what a bag replay needs to publish to drive the stack."""
+        out = []
+        for v in cameras or self.cameras:
+            out += [self.topic("camera_raw", view=v), self.topic("camera_compressed", view=v)]
+        for h in self.hands:
+            for f in self.fingers:
+                out += [self.topic("tactile_raw", hand=h, finger=f), self.topic("tactile_compressed", hand=h, finger=f)]
+        out.append(self.topic("joint_states"))
+        out += [self.topic("ee_pose", hand=h) for h in self.hands]
+        return out
+
     def tactile_topics(self) -> dict[tuple[str, str], str]:
         return {
             (h, f): self.topic("tactile_raw", hand=h, finger=f)

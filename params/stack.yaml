@@ -29,6 +29,7 @@ compressor_node:
     checkpoint: ""
     mode: on_request
     max_age_s: 0.3
+    request_wait_s: 0.3           # a request waits this long for a fresh capture (ingestion catching up after a chunk)
 
 inference_node:
   ros__parameters:
@@ -36,7 +37,7 @@ inference_node:
     cameras: [head]
     checkpoint: ""
     seed: 42
-    num_steps: 10
+    num_steps: 5                  # CPU demo: 5 action steps (paper: 10) so two chunk latencies fit in one 1.8 s chunk on 2 cores; the world-model pass is once per chunk either way
     action_clip: 1.5              # normalised actions beyond +-1.5 (outside the data range) are clipped, counted
     mode: async
     sync_tol_s: 0.034

@@ -131,6 +131,19 @@ class Probe:
 
         return self.node.create_publisher(msg_type, topic, SENSOR_QOS)
 
+    def watch(self, msg_type: type, topic: str) -> list[float]:
+        """Record the arrival times (monotonic) of a topic's messages; returns the live list."""
+        from dextacwam_ros.nodes.common import SENSOR_QOS
+
+        times: list[float] = []
+
+        def on_msg(_msg: Any) -> None:
+            with self.lock:
+                times.append(time.monotonic())
+
+        self.node.create_subscription(msg_type, topic, on_msg, SENSOR_QOS)
+        return times
+
     def now_ns(self) -> int:
         return int(self.node.get_clock().now().nanoseconds)
 

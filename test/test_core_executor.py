@@ -240,6 +240,7 @@ def test_holds_last_command_when_exhausted_and_never_extrapolates() -> None:
         last = ex.tick(k * P)
     assert last.step_index == L - 1 and last.status == ExecStatus.PLAYING
     for k in range(L, L + 30):
+        ex.set_measured_hand_q(np.zeros(NQ), k * P)  # the robot is live: these holds are idle ticks
         c = ex.tick(k * P)
         assert c.status == ExecStatus.HOLDING_EXHAUSTED and c.chunk_id is None
         assert np.array_equal(c.T_left, last.T_left) and np.array_equal(c.T_right, last.T_right)
@@ -249,6 +250,29 @@ def test_holds_last_command_when_exhausted_and_never_extrapolates() -> None:
     ex.offer(moving_chunk((L + 29) * P, 2), identity_anchors(), (L + 30) * P)
     c = ex.tick((L + 30) * P)
     assert c.status == ExecStatus.BLENDING and c.chunk_id == 2
+
+
+def test_a_hold_after_the_robot_state_stopped_is_not_an_idle_tick() -> None:
+    """Idle ticks count latency misses while the robot is live; once its state stream has been
+    silent for state_timeout_s (robot stopped, bag ended) the hold is counted apart."""
+    ex = ChunkExecutor(LAY, ExecutorParams(**LOOSE, state_timeout_s=0.5))
+    for h in HANDS:
+        ex.set_measured(h, np.eye(4), 0)
+    ex.set_measured_hand_q(np.zeros(NQ), 0)
+    ex.offer(moving_chunk(0, 1), identity_anchors(), P)
+    last_state = 0
+    for k in range(1, L + 30):
+        if k < L + 10:  # state arrives for the first 10 ticks after the chunk ran out, then stops
+            last_state = k * P
+            ex.set_measured_hand_q(np.zeros(NQ), last_state)
+        ex.tick(k * P)
+    stale_after = last_state + int(0.5e9)
+    n_stopped = sum(1 for k in range(L, L + 30) if k * P - last_state > 0.5e9)
+    assert n_stopped > 0 and stale_after < (L + 30) * P
+    assert ex.counters["held_inputs_stopped"] == n_stopped
+    assert ex.counters["idle_ticks"] == 30 - n_stopped
+    with pytest.raises(ParamError):
+        ExecutorParams(state_timeout_s=0.0).check()
 
 
 def test_holds_measured_pose_before_the_first_chunk() -> None:

@@ -26,3 +26,29 @@ def test_console_scripts_cover_every_node_module():
     for s in stack.NODES:
         assert scripts[s.name] == f"{s.module}:main"
         assert (ROOT / (s.module.replace(".", "/") + ".py")).is_file()
+
+
+def test_the_model_workers_run_above_ingestion_and_below_the_executor():
+    by = {s.name: s for s in stack.NODES}
+    for model in ("inference_node", "compressor_node"):
+        assert 0 < by[model].worker_priority < by[model].spin_priority < by["executor_node"].spin_priority
+        assert f"'DEXTACWAM_WORKER_PRIORITY': '{by[model].worker_priority}'" in stack.render_launch()
+    assert by["tactile_node"].worker_priority == by["tactile_node"].spin_priority == 0
+
+
+def test_bag_replay_publishes_only_the_topics_the_stack_subscribes_to():
+    from dextacwam_ros.bringup import replay_topics
+    from dextacwam_ros.layout import load_layout, params_dir
+
+    lay = load_layout()
+    params = params_dir() / "stack.yaml"
+    demo = ROOT / "bags" / "demo"
+    chosen = replay_topics(demo, params, {})
+    assert lay.topic("camera_raw", view="head") in chosen and lay.topic("joint_states") in chosen
+    assert all(t in chosen for t in lay.tactile_topics().values())
+    assert all(lay.topic("ee_pose", hand=h) in chosen for h in lay.hands)
+    for unused in ("/cameras/left_wrist/image_raw", "/tactile/left/thumb/wrench", "/hands/joint_command_demo"):
+        assert unused not in chosen
+    # configuring more cameras replays them too
+    more = replay_topics(demo, params, {"camera_node": ["cameras:=[head, left_wrist]"]})
+    assert "/cameras/left_wrist/image_raw" in more and "/cameras/right_wrist/image_raw" not in more

@@ -31,6 +31,9 @@ def test_blank_finger_short_gap_filled_long_gap_holds_then_recovers(tmp_path):
     probe = Probe()
     try:
         probe.wait_for(model_ready(probe), 150, "inference node ready")
+        from sensor_msgs.msg import Image
+
+        left_stacks = probe.watch(Image, probe.lay.topic("tactile", hand="left"))
         t_start = time.monotonic()
         b.start("bag_replay", [f"bag:={bag}"])
         left, right = "dextacwam/tactile_node/left", "dextacwam/tactile_node/right"
@@ -44,7 +47,11 @@ def test_blank_finger_short_gap_filled_long_gap_holds_then_recovers(tmp_path):
                        "left hand recovered after live frames")
         t_ok = next(d.t for d in probe.diag if d.name == left and d.level == ma.OK and d.t > t_err)
         with probe.lock:
-            during = [t for t in probe.chunks if t_err + 1.5 < t < t_ok]
+            # the hand is back when its stacks are (its OK status follows at the next 2 Hz report)
+            t_back = next(t for t in left_stacks if t > t_err + 0.3)
+            during = [t for t in probe.chunks if t_err + 1.5 < t < t_back]
+        assert t_back <= t_ok + 0.5, (t_back, t_ok)
+        assert t_back - t_err > 1.5, "the left hand was withheld for less than a chunk"
         assert not during, f"{len(during)} chunks were published while the left hand was unavailable"
         probe.wait_for(lambda: any(t > t_ok for t in probe.chunks), 10, "chunks again after recovery")
         probe.wait_for(lambda: any(d.name == right and d.level == ma.WARN and "degraded" in d.message

@@ -51,6 +51,7 @@ class ExecutorParams:
     hand_q_max: float | list[float] = math.pi
     se3_tol: float = 1e-3  # max deviation from SE(3) of relative and anchor poses
     restart_jump_s: float = 1.0  # clock jump backwards that resets the executor (bag restart)
+    state_timeout_s: float = 0.5  # no measured state this long: the robot's inputs stopped (holds are not idle ticks)
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> ExecutorParams:
@@ -84,7 +85,7 @@ class ExecutorParams:
         if self.blend_steps < 0:
             raise ParamError(f"ExecutorParams.blend_steps must be >= 0, got {self.blend_steps}")
         for name in ("max_chunk_age_s", "max_trans_m_per_tick", "max_rot_rad_per_tick", "max_hand_rad_per_tick",
-                     "max_rel_trans_m", "max_rel_rot_rad", "se3_tol", "restart_jump_s"):
+                     "max_rel_trans_m", "max_rel_rot_rad", "se3_tol", "restart_jump_s", "state_timeout_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ParamError(f"ExecutorParams.{name} must be finite and > 0, got {v}")
@@ -188,7 +189,7 @@ _MAX_QUEUED = 4
 
 
 def _counter_names() -> list[str]:
-    base = ["ticks", "idle_ticks", "ticks_before_first_chunk", "not_ready_ticks", "skipped_steps",
+    base = ["ticks", "idle_ticks", "held_inputs_stopped", "ticks_before_first_chunk", "not_ready_ticks", "skipped_steps",
             "skipped_steps_latency", "skipped_steps_late", "repeated_steps", "clamp_pose", "clamp_hand",
             "clamped_ticks", "blends", "chunk_switches", "accepted", "rejected", "exhausted", "time_resets",
             "dropped_unplayed"]
@@ -210,6 +211,7 @@ class ChunkExecutor:
         self._restart_ns = int(self.params.restart_jump_s * 1e9)
         self._measured_T: dict[str, Array] = {}
         self._measured_q: Array | None = None
+        self._measured_ns: int | None = None  # when the newest measured state arrived
         self.reset()
 
     # --- state -------------------------------------------------------------------------------
@@ -240,6 +242,11 @@ class ChunkExecutor:
         if T.shape != (4, 4) or not se3.se3_error(T) <= self.params.se3_tol:
             raise InputError(f"set_measured({hand}): T_base_ee must be a valid 4x4 SE(3) pose, got shape {T.shape}")
         self._measured_T[hand] = T.copy()
+        self._note_measured(now_ns)
+
+    def _note_measured(self, now_ns: int) -> None:
+        t = int(now_ns)
+        self._measured_ns = t if self._measured_ns is None else max(self._measured_ns, t)
 
     def set_measured_hand_q(self, q: Array, now_ns: int) -> None:
         """Latest measured hand joints [n_hand_joints] (layout order): the hand hold seed."""
@@ -247,6 +254,7 @@ class ChunkExecutor:
         if a.shape != (self.n_q,) or not np.all(np.isfinite(a)):
             raise InputError(f"set_measured_hand_q: expected {self.n_q} finite values, got shape {a.shape}")
         self._measured_q = a.copy()
+        self._note_measured(now_ns)
 
     def _measured_out(self) -> _Out | None:
         if self._measured_q is None or any(h not in self._measured_T for h in self.hands):
@@ -388,7 +396,10 @@ class ChunkExecutor:
             self._playing = None
             self._blend = None
         if self._ever_played and self._last_out is not None:
-            c["idle_ticks"] += 1
+            # idle = starved while the robot is live (a latency miss); a hold after its state
+            # stream stopped (robot stopped, bag ended) is counted apart
+            stopped = self._measured_ns is None or now_ns - self._measured_ns > self.params.state_timeout_s * 1e9
+            c["held_inputs_stopped" if stopped else "idle_ticks"] += 1
             return self._command(now_ns, ExecStatus.HOLDING_EXHAUSTED, self._last_out, None, None, 0, False, 1.0)
         c["ticks_before_first_chunk"] += 1
         seed = self._measured_out()

@@ -131,8 +131,10 @@ def simulate_async(
             if isinstance(r, Accepted):
                 newest_t0 = t_obs
         elif t == next_frame:
-            for i in range(n_h):
-                hist[i].add(t, reference_pose(t / 1e9, i))
+            for i, h in enumerate(layout.hands):
+                T_meas = reference_pose(t / 1e9, i)
+                hist[i].add(t, T_meas)
+                ex.set_measured(h, T_meas, t)  # the robot is live for the whole simulation
             if sch.should_start(t, newest_t0, busy=in_flight is not None):
                 in_flight = (t, t + int(lat[i_lat % len(lat)] * 1e9))
                 i_lat += 1

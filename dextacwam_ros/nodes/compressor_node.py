@@ -78,7 +78,8 @@ class CompressorNode(StackNode):
         # warm up once (first calls allocate)
         h, w = self.layout.image_hw
         zeros = np.zeros((len(self.layout.fingers), h, w), dtype=np.uint8)
-        self._compress_hand(0, zeros, np.zeros(len(self.layout.joints[f"{self.hands[0]}_hand"])), None)
+        z0 = self._encode_fingers([zeros] * len(self.hands))
+        self._compress_hand(0, z0[0], np.zeros(len(self.layout.joints[f"{self.hands[0]}_hand"])), None, zeros)
 
     # -- subscriptions --------------------------------------------------------------------------
     def _on_stack(self, hand: str, msg: Image) -> None:
@@ -123,6 +124,7 @@ class CompressorNode(StackNode):
 
     # -- work -----------------------------------------------------------------------------------
     def _work(self) -> None:
+        self.raise_worker_priority()
         try:
             self._load()
         except Exception as exc:  # noqa: BLE001 - reported; the node stays up and says why
@@ -170,6 +172,10 @@ class CompressorNode(StackNode):
             return True
         age = now - t_pair
         if age > self.max_age_s * 1e9:
+            if not final:
+                # ingestion may still be catching up (e.g. the tactile node was preempted by the
+                # model workers during the previous chunk): wait for a fresh capture first
+                return False
             self.latency.count("stale")
             self.set_health("tactile", ma.STALE, f"newest tactile stacks are {age / 1e6:.0f} ms old")
             return True
@@ -179,10 +185,13 @@ class CompressorNode(StackNode):
             self.latency.count("no_hand_pose")
             self.set_health("tactile", ma.STALE, "no joint state near the tactile stamp (hand pose unknown)")
             return True
+        t_c = time.perf_counter()
+        z_now = self._encode_fingers([m.item for m in matched])   # one VAE call for both hands
+        enc_ms = (time.perf_counter() - t_c) * 1e3
         for i, (hand, m) in enumerate(zip(self.hands, matched)):
             t_c = time.perf_counter()
-            z = self._compress_hand(i, m.item, jt[1][i * n_h:(i + 1) * n_h], m.t_ns)
-            compute_ms = (time.perf_counter() - t_c) * 1e3
+            z = self._compress_hand(i, z_now[i], jt[1][i * n_h:(i + 1) * n_h], m.t_ns, m.item)
+            compute_ms = enc_ms / len(self.hands) + (time.perf_counter() - t_c) * 1e3
             self.pubs[hand].publish(ma.latent_to_image(z, m.t_ns, frame_id=f"tactile_latent_{hand}"))
             timing = ma.make_status(f"dextacwam/compressor_node/{hand}", ma.OK, "latent timing",
                                     {"compute_ms": f"{compute_ms:.3f}"})
@@ -214,12 +223,20 @@ class CompressorNode(StackNode):
                                f"({'using the shortcut' if ok else 'NOT equal: encoding the 9-frame clip'})")
         return ok
 
-    def _compress_hand(self, hand_index: int, stack: np.ndarray, q_hand: np.ndarray, t_ns: int | None) -> np.ndarray:
+    def _encode_fingers(self, stacks: list[np.ndarray]) -> Any:
+        """gray->RGB + frozen VAE of the current frame of each hand: [hands, 5, C, 1, h, w]."""
         import torch
 
         with torch.inference_mode():
-            frames = torch.from_numpy(np.ascontiguousarray(stack))
-            z_now = self.model.encode_tactile_frames(frames[None])[0]          # [5, C, 1, h, w]
+            frames = torch.from_numpy(np.ascontiguousarray(np.stack(stacks)))
+            return self.model.encode_tactile_frames(frames)
+
+    def _compress_hand(self, hand_index: int, z_now: Any, q_hand: np.ndarray, t_ns: int | None,
+                       stack: np.ndarray) -> np.ndarray:
+        """Memory window of the hand's finger encodings + the future slots -> compressed hand latent."""
+        import torch
+
+        with torch.inference_mode():
             if t_ns is None:
                 mem = [z_now] * 4
             else:
@@ -227,7 +244,7 @@ class CompressorNode(StackNode):
             if self.future_from_frame:
                 future = z_now.expand(-1, -1, self.t_lat - len(mem), -1, -1)     # [5, C, 2, h, w], exact (checked)
             else:
-                future = self.model.encode_tactile_future(frames)                # [5, C, 2, h, w]
+                future = self.model.encode_tactile_future(torch.from_numpy(np.ascontiguousarray(stack)))
             fingers = torch.cat(list(mem) + [future], dim=2)                     # [5, C, T_lat, h, w]
             pose = torch.from_numpy(((q_hand - self.pose_mean) / self.pose_std).astype(np.float32))
             z = self.model.compress(hand_index, fingers, pose)                   # [C, T_lat, h, w]
