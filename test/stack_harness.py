@@ -55,6 +55,7 @@ class Probe:
         self.diag: list[DiagEvent] = []
         self.latency: dict[str, dict[str, str]] = {}
         self.commands: list[tuple[float, np.ndarray]] = []
+        self.command_stamps: list[int] = []  # the executor's tick times (ns, ROS clock)
         self.targets: dict[str, list[tuple[float, np.ndarray]]] = defaultdict(list)
         self.chunks: list[float] = []
         n = self.node
@@ -90,6 +91,7 @@ class Probe:
     def _on_cmd(self, msg: Any) -> None:
         with self.lock:
             self.commands.append((time.monotonic(), np.asarray(msg.position, dtype=np.float64)))
+            self.command_stamps.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
 
     def _on_target(self, hand: str, msg: Any) -> None:
         with self.lock:

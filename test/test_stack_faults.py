@@ -42,6 +42,7 @@ def test_inference_and_camera_faults_hold_then_resume(tmp_path):
 
         # -- inference node dies: finish the valid part of the current chunk, then hold + ERROR --
         t_kill = time.monotonic()
+        kill_ns = probe.now_ns()
         _kill(b, "inference_node")
         probe.wait_for(lambda: any(d.name == EXEC and d.level == ma.ERROR and d.t > t_kill for d in probe.diag),
                        5.0, "executor ERROR after the inference node died")
@@ -51,8 +52,10 @@ def test_inference_and_camera_faults_hold_then_resume(tmp_path):
         with probe.lock:
             poses = [(t, T) for t, T in probe.targets["left"] if t > t_kill - 0.1]
             held = [q for t, q in probe.commands if t > t_err + 0.2]
-            span = time.monotonic() - t_kill
-            rate = sum(1 for t, _ in probe.commands if t_kill <= t) / span
+            # the executor's rate, from its tick stamps (this subscriber's arrivals bunch up under load)
+            stamps = [t for t in probe.command_stamps if t >= kill_ns]
+            rate = (len(stamps) - 1) / ((stamps[-1] - stamps[0]) / 1e9)
+            assert (stamps[-1] - kill_ns) / 1e9 > 1.5, "commands stopped after the kill"
         changes = [t for (t0, a), (t, b_) in zip(poses, poses[1:]) if not np.array_equal(a, b_)]
         # the executor went on playing what was left of the current chunk, then held
         assert changes and changes[-1] - t_kill > 0.1, "commands froze as soon as the server died"

@@ -27,7 +27,7 @@ from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
 import msg_adapters as ma
 from dextacwam_ros.core import se3
 from dextacwam_ros.core.timing import RollingStats
-from dextacwam_ros.nodes.common import CHUNK_QOS, COMMAND_QOS, DIAG_QOS, StackNode
+from dextacwam_ros.nodes.common import CHUNK_QOS, COMMAND_QOS, DIAG_QOS, StackNode, stamp_ns
 from dextacwam_ros.nodes.runner import run_node
 
 # headline figures: (report key, node, latency key)
@@ -166,9 +166,12 @@ class MonitorNode(StackNode):
         if self.prev_q is not None and self.prev_q.shape == q.shape:
             self.max_step["hand_rad"] = max(self.max_step["hand_rad"], float(np.abs(q - self.prev_q).max()))
         self.prev_q = q
+        # the executor stamps each command with its tick time: rate and period are the executor's,
+        # not this (normal-priority) subscriber's, whose arrivals bunch up when it is preempted
+        t = stamp_ns(msg.header.stamp)
         if self.cmd_times:
-            self.cmd_period.add((now - self.cmd_times[-1]) / 1e6)
-        self.cmd_times.append(now)
+            self.cmd_period.add((t - self.cmd_times[-1]) / 1e6)
+        self.cmd_times.append(t)
 
     def report(self) -> dict[str, Any]:
         with self._lock:
