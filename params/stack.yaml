@@ -21,7 +21,7 @@ tactile_node:
     health.max_blank_before_first: 15
     health.recover_frames: 3
     health.frozen_frames: 30
-    health.stale_timeout_s: 0.25
+    health.stale_timeout_s: 0.5     # as the cameras; longer than ingestion may wait behind the model worker
 
 compressor_node:
   ros__parameters:

@@ -43,6 +43,17 @@ class CameraNode(StackNode):
         self.get_logger().info(f"ingesting {self.cameras} ({self.transport}) -> {lay.image_hw[0]}x{lay.image_hw[1]} rgb8")
 
     def _on_image(self, view: str, msg: Image | CompressedImage, topic: str) -> None:
+        # the stamp check is cheap and runs on every message, so a duplicate or out-of-order stamp
+        # is counted even when the frame would have been superseded in the slot before decoding
+        t_ns = stamp_ns(msg.header.stamp)
+        verdict = self.order[view].check(t_ns)
+        if verdict == "restart":
+            self.latency.count(f"{view}.source_restarts")
+            self.set_health(view, ma.WARN, "stamps jumped backwards: source restarted, history reset")
+        elif verdict != "ok":  # duplicate or out of order
+            self.latency.count(f"{view}.rejected_{verdict}")
+            self.rejected[view] += 1
+            return
         self.slots.put(view, (msg, self.now_ns(), topic))
 
     def _work(self) -> None:
@@ -53,14 +64,6 @@ class CameraNode(StackNode):
     def _process(self, view: str, msg: Image | CompressedImage, recv_ns: int, topic: str) -> None:
         t0 = time.perf_counter()
         t_ns = stamp_ns(msg.header.stamp)
-        verdict = self.order[view].check(t_ns)
-        if verdict == "restart":
-            self.latency.count(f"{view}.source_restarts")
-            self.set_health(view, ma.WARN, "stamps jumped backwards: source restarted, history reset")
-        elif verdict != "ok":  # duplicate or out of order
-            self.latency.count(f"{view}.rejected_{verdict}")
-            self.rejected[view] += 1
-            return
         try:
             rgb = ma.compressed_to_rgb(msg, topic) if isinstance(msg, CompressedImage) else ma.image_to_rgb(msg, topic)
             out = to_model_image(rgb, self.layout.image_hw)
