@@ -28,6 +28,7 @@ import yaml
 from dextacwam_ros import stack
 from dextacwam_ros.layout import params_dir
 from dextacwam_ros.ros_env import configure_ros_env
+from dextacwam_ros.stopflag import StopFlag
 
 
 @dataclass
@@ -263,10 +264,12 @@ def run(a: argparse.Namespace) -> int:
         if a.report:
             mon.append(f"report_file:={a.report.resolve()}")
     b = Bringup(a.params, a.log_dir, overrides, domain_id=a.domain_id)
-    stop = threading.Event()
+    stop = StopFlag()  # set from the signal handlers: no lock may be taken there
+
+    got: list[int] = []
 
     def _on_signal(signum: int, _frame: object) -> None:
-        print(f"[bringup] signal {signum}: stopping the stack", flush=True)
+        got.append(signum)  # no print here: a print interrupted by a print raises "reentrant call"
         stop.set()
 
     signal.signal(signal.SIGINT, _on_signal)
@@ -316,6 +319,8 @@ def run(a: argparse.Namespace) -> int:
                 break
             stop.wait(0.2)
     finally:
+        if got:
+            print(f"[bringup] signal {got[0]}: stopping the stack", flush=True)
         b.sample_resources()
         t_stop = time.monotonic()
         codes = b.stop(grace_s=5.0)

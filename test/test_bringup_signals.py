@@ -48,8 +48,12 @@ def test_bringup_stops_every_process_within_5s(tmp_path, sig):
         alive = [pid for pid in children if psutil.pid_exists(pid) and psutil.Process(pid).status() != psutil.STATUS_ZOMBIE]
         assert not alive, f"orphans left: {alive}"
     finally:
-        if p.poll() is None:
-            p.kill()
+        if p.poll() is None:  # never leave a stack running on the test domain: it would feed later tests
+            for pid in _stack_pids(p.pid) | {p.pid}:
+                try:
+                    os.killpg(pid, signal.SIGKILL) if pid != p.pid else p.kill()
+                except (ProcessLookupError, PermissionError):
+                    pass
         probe.close()
 
 

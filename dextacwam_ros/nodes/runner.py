@@ -15,6 +15,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from dextacwam_ros.ros_env import configure_ros_env
+from dextacwam_ros.stopflag import StopFlag
 
 
 def run_node(factory: Callable[[], Any], args: Sequence[str] | None = None, threads: int = 1) -> int:
@@ -24,7 +25,7 @@ def run_node(factory: Callable[[], Any], args: Sequence[str] | None = None, thre
     from rclpy.signals import SignalHandlerOptions
 
     rclpy.init(args=list(sys.argv if args is None else args), signal_handler_options=SignalHandlerOptions.NO)
-    stop = threading.Event()
+    stop = StopFlag()  # set from the signal handlers: no lock may be taken there
 
     def _on_signal(signum: int, _frame: object) -> None:
         stop.set()
