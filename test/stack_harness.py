@@ -58,6 +58,7 @@ class Probe:
         self.command_stamps: list[int] = []  # the executor's tick times (ns, ROS clock)
         self.targets: dict[str, list[tuple[float, np.ndarray]]] = defaultdict(list)
         self.chunks: list[float] = []
+        self.chunk_stamps: list[int] = []
         n = self.node
         n.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, DIAG_QOS)
         n.create_subscription(DiagnosticArray, self.lay.topic("latency"), self._on_latency, DIAG_QOS)
@@ -97,9 +98,10 @@ class Probe:
         with self.lock:
             self.targets[hand].append((time.monotonic(), ma.pose_to_matrix(msg)))
 
-    def _on_chunk(self, _msg: Any) -> None:
+    def _on_chunk(self, msg: Any) -> None:
         with self.lock:
             self.chunks.append(time.monotonic())
+            self.chunk_stamps.append(ma.time_to_ns(msg.header.stamp))  # t_obs of the chunk
 
     # -- queries -----------------------------------------------------------------------------
     def wait_for(self, pred: Callable[[], bool], timeout_s: float, what: str) -> float:
@@ -133,15 +135,15 @@ class Probe:
 
         return self.node.create_publisher(msg_type, topic, SENSOR_QOS)
 
-    def watch(self, msg_type: type, topic: str) -> list[float]:
-        """Record the arrival times (monotonic) of a topic's messages; returns the live list."""
+    def watch(self, msg_type: type, topic: str) -> list[tuple[float, int]]:
+        """Record (arrival time (monotonic), header stamp ns) of a topic's messages; returns the live list."""
         from dextacwam_ros.nodes.common import SENSOR_QOS
 
-        times: list[float] = []
+        times: list[tuple[float, int]] = []
 
-        def on_msg(_msg: Any) -> None:
+        def on_msg(msg: Any) -> None:
             with self.lock:
-                times.append(time.monotonic())
+                times.append((time.monotonic(), ma.time_to_ns(msg.header.stamp)))
 
         self.node.create_subscription(msg_type, topic, on_msg, SENSOR_QOS)
         return times

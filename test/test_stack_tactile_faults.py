@@ -47,12 +47,14 @@ def test_blank_finger_short_gap_filled_long_gap_holds_then_recovers(tmp_path):
                        "left hand recovered after live frames")
         t_ok = next(d.t for d in probe.diag if d.name == left and d.level == ma.OK and d.t > t_err)
         with probe.lock:
-            # the hand is back when its stacks are (its OK status follows at the next 2 Hz report)
-            t_back = next(t for t in left_stacks if t > t_err + 0.3)
-            during = [t for t in probe.chunks if t_err + 1.5 < t < t_back]
-        assert t_back <= t_ok + 0.5, (t_back, t_ok)
-        assert t_back - t_err > 1.5, "the left hand was withheld for less than a chunk"
-        assert not during, f"{len(during)} chunks were published while the left hand was unavailable"
+            # the withheld stretch, in capture time: the gap in the left hand's stack stamps
+            stamps = sorted(st for _, st in left_stacks)
+            chunk_t0 = list(probe.chunk_stamps)
+        g0, g1 = max(zip(stamps, stamps[1:]), key=lambda g: g[1] - g[0])
+        assert g1 - g0 > 1.5e9, f"the left hand was withheld for only {(g1 - g0) / 1e9:.2f} s"
+        # no chunk was computed from an observation inside it (chunk stamp = its observation time)
+        during = [t for t in chunk_t0 if g0 < t < g1]
+        assert not during, f"{len(during)} chunks were computed while the left hand was unavailable"
         probe.wait_for(lambda: any(t > t_ok for t in probe.chunks), 10, "chunks again after recovery")
         probe.wait_for(lambda: any(d.name == right and d.level == ma.WARN and "degraded" in d.message
                                    for d in probe.diag if d.t > t_ok), 10, "right hand DEGRADED (short gap filled)")
