@@ -59,6 +59,7 @@ def render(a: dict, s: dict, bag: Path) -> str:
         ("executor tick jitter p50 / p99 / max (ms)", lambda r: f"{_f(r['summary']['tick_jitter_ms.p50'], 2)} / {_f(r['summary']['tick_jitter_ms.p99'], 2)} / {_f(r['summary']['tick_jitter_ms.max'], 2)}"),
         ("commands published (rate Hz)", lambda r: f"{r['run']['commands']} ({_f(r['run']['command_rate_hz'], 2)})"),
         ("idle (starved) ticks", lambda r: f"{_f(r['summary']['idle_ticks'], 0)} ({idle_frac(r)})"),
+        ("holds during warm-up (before the 3rd chunk)", lambda r: _f(r["summary"].get("idle_ticks_warmup"), 0)),
         ("holds after the bag's state stream ended (not idle)", lambda r: _f(r["summary"].get("held_inputs_stopped"), 0)),
         ("chunks published / period p50 (ms)", lambda r: f"{r['run']['chunks_received']} / {_f(r['run']['chunk_period_ms.p50'], 0)}"),
         ("obs -> chunk p50 / p95 (ms), incl. tactile compression", lambda r: f"{_f(r['summary']['obs_to_chunk_ms.p50'], 0)} / {_f(r['summary']['obs_to_chunk_ms.p95'], 0)}"),

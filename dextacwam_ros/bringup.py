@@ -75,6 +75,8 @@ class Bringup:
                    OMP_WAIT_POLICY=env.get("OMP_WAIT_POLICY", "PASSIVE"))
         if spec.spin_priority:
             env.setdefault("DEXTACWAM_SPIN_PRIORITY", str(spec.spin_priority))
+        if spec.process_priority:
+            env.setdefault("DEXTACWAM_PROCESS_PRIORITY", str(spec.process_priority))
         if spec.worker_priority:
             env.setdefault("DEXTACWAM_WORKER_PRIORITY", str(spec.worker_priority))
         log_path = self.log_dir / f"{name}.log"

@@ -23,6 +23,7 @@ class NodeSpec:
     torch_threads: int = 1    # OMP/MKL threads given to the process
     spin_priority: int = 0    # SCHED_FIFO priority of the spin (message) thread where permitted; 0: normal
     worker_priority: int = 0  # SCHED_FIFO priority of the model worker thread (and its torch pool); 0: normal
+    process_priority: int = 0  # SCHED_FIFO priority of every thread of the process (middleware included); 0: normal
 
 
 # Start order matters only for readiness: consumers first, so no early message is lost.
@@ -38,10 +39,14 @@ NODES: tuple[NodeSpec, ...] = (
     # on the 2-core demo machine that keeps one core for the chunk's critical path and leaves the other
     # to ingestion. Measured (docs/architecture.md): time-sliced with ingestion at normal priority the
     # chunk took ~1 s (idle ticks); two threads at FIFO lose more to the other core's preemptions.
+    # Ingestion (camera, tactile) runs at FIFO 5, every thread of it (middleware included): below the
+    # model, above the monitor and anything else on the machine, so it is not starved behind them.
     NodeSpec("compressor_node", "dextacwam_ros.nodes.compressor_node", "tactile compression: gray->RGB, frozen VAE, finger- and pose-aware compressor", torch_threads=1,
              spin_priority=20, worker_priority=10),
-    NodeSpec("tactile_node", "dextacwam_ros.nodes.tactile_node", "tactile-image ingestion: 10 fingertips -> 2 synchronised hand stacks, health"),
-    NodeSpec("camera_node", "dextacwam_ros.nodes.camera_node", "camera ingestion: decode, RGB 192x256 antialiased"),
+    NodeSpec("tactile_node", "dextacwam_ros.nodes.tactile_node", "tactile-image ingestion: 10 fingertips -> 2 synchronised hand stacks, health",
+             process_priority=5),
+    NodeSpec("camera_node", "dextacwam_ros.nodes.camera_node", "camera ingestion: decode, RGB 192x256 antialiased",
+             process_priority=5),
     NodeSpec("monitor_node", "dextacwam_ros.nodes.monitor_node", "latency/health report and command recording to a bag", core=False),
     NodeSpec("bag_replay", "dextacwam_ros.nodes.bag_replay", "replay a recorded bag on its topics in real time (stands in for the robot)", core=False),
 )
@@ -114,7 +119,7 @@ def render_launch() -> str:
                 "                        parameters=[params], output='screen',",
                 f"                        additional_env={{'OMP_NUM_THREADS': '{s.torch_threads}', "
                 f"'DEXTACWAM_TORCH_THREADS': '{s.torch_threads}', 'DEXTACWAM_SPIN_PRIORITY': '{s.spin_priority}', "
-                f"'DEXTACWAM_WORKER_PRIORITY': '{s.worker_priority}'}}))",
+                f"'DEXTACWAM_WORKER_PRIORITY': '{s.worker_priority}', 'DEXTACWAM_PROCESS_PRIORITY': '{s.process_priority}'}}))",
             ]
     lines += ["    return LaunchDescription(actions)", ""]
     return "\n".join(lines)

@@ -158,6 +158,15 @@ class Probe:
         self.rclpy.try_shutdown(context=self.ctx)
 
 
+def replay_args(bag: Path, *extra: str) -> list[str]:
+    """bag_replay parameters as the bring-up gives them: the bag, and only the topics the stack
+    subscribes to (dextacwam_ros.bringup.replay_topics)."""
+    from dextacwam_ros.bringup import replay_topics
+
+    topics = replay_topics(bag, params_dir() / "stack.yaml", {})
+    return [f"bag:={bag}", "topics:=[" + ",".join(f"'{t}'" for t in topics) + "]", *extra]
+
+
 def start_stack(tmp: Path, nodes: list[str] | None = None, overrides: dict[str, list[str]] | None = None) -> Bringup:
     b = Bringup(params_dir() / "stack.yaml", tmp / "logs", overrides or {}, domain_id=int(os.environ["ROS_DOMAIN_ID"]))
     for name in nodes or ["executor_node", "inference_node", "compressor_node", "tactile_node", "camera_node"]:

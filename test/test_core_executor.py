@@ -232,7 +232,7 @@ def test_refuses_in_past_not_newer_and_bad_anchor() -> None:
 
 
 def test_holds_last_command_when_exhausted_and_never_extrapolates() -> None:
-    ex = ChunkExecutor(LAY, ExecutorParams(**LOOSE))
+    ex = ChunkExecutor(LAY, ExecutorParams(**LOOSE, warmup_chunks=0))
     ch = moving_chunk(0, 1)
     ex.offer(ch, identity_anchors(), P)
     last = None
@@ -255,7 +255,7 @@ def test_holds_last_command_when_exhausted_and_never_extrapolates() -> None:
 def test_a_hold_after_the_robot_state_stopped_is_not_an_idle_tick() -> None:
     """Idle ticks count latency misses while the robot is live; once its state stream has been
     silent for state_timeout_s (robot stopped, bag ended) the hold is counted apart."""
-    ex = ChunkExecutor(LAY, ExecutorParams(**LOOSE, state_timeout_s=0.5))
+    ex = ChunkExecutor(LAY, ExecutorParams(**LOOSE, state_timeout_s=0.5, warmup_chunks=0))
     for h in HANDS:
         ex.set_measured(h, np.eye(4), 0)
     ex.set_measured_hand_q(np.zeros(NQ), 0)
@@ -273,6 +273,21 @@ def test_a_hold_after_the_robot_state_stopped_is_not_an_idle_tick() -> None:
     assert ex.counters["idle_ticks"] == 30 - n_stopped
     with pytest.raises(ParamError):
         ExecutorParams(state_timeout_s=0.0).check()
+
+
+def test_holds_before_the_warmup_chunks_are_counted_as_warmup() -> None:
+    ex = ChunkExecutor(LAY, ExecutorParams(**LOOSE, warmup_chunks=2))
+    t0 = 0
+    for chunk_id in (1, 2):
+        ex.offer(moving_chunk(t0, chunk_id), identity_anchors(), t0 + P)
+        for k in range(1, L + 5):  # play it out, then 5 holds while the robot is live
+            ex.set_measured_hand_q(np.zeros(NQ), t0 + k * P)
+            ex.tick(t0 + k * P)
+        t0 += (L + 5) * P
+    # after chunk 1 only one chunk was accepted: warm-up; after chunk 2 the warm-up is over
+    assert ex.counters["idle_ticks_warmup"] == 5 and ex.counters["idle_ticks"] == 5
+    with pytest.raises(ParamError):
+        ExecutorParams.from_dict({"warmup_chunks": 1.5})
 
 
 def test_holds_measured_pose_before_the_first_chunk() -> None:

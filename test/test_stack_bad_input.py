@@ -12,7 +12,7 @@ from sensor_msgs.msg import Image, JointState
 
 import msg_adapters as ma
 from dextacwam_ros.core.executor import ExecutorParams
-from stack_harness import DEMO_BAG, Probe, model_ready, start_stack
+from stack_harness import DEMO_BAG, Probe, model_ready, replay_args, start_stack
 
 pytestmark = pytest.mark.timeout(400)
 
@@ -36,7 +36,7 @@ def test_bad_messages_are_diagnosed_counted_and_never_commanded(tmp_path):
     lay = probe.lay
     try:
         probe.wait_for(model_ready(probe), 150, "inference node ready")
-        b.start("bag_replay", [f"bag:={DEMO_BAG}", "loop:=true"])
+        b.start("bag_replay", replay_args(DEMO_BAG, "loop:=true"))
         probe.wait_for(lambda: len(probe.commands) > 30, 90, "commands flowing")
         t_bad = time.monotonic()
         cam = probe.publisher(Image, lay.topic("camera_raw", view="head"))

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import msg_adapters as ma
-from stack_harness import DEMO_BAG, Probe, model_ready, start_stack
+from stack_harness import DEMO_BAG, Probe, model_ready, replay_args, start_stack
 
 pytestmark = pytest.mark.timeout(400)
 
@@ -36,7 +36,7 @@ def test_inference_and_camera_faults_hold_then_resume(tmp_path):
     probe = Probe()
     try:
         probe.wait_for(model_ready(probe), 150, "inference node ready")
-        b.start("bag_replay", [f"bag:={DEMO_BAG}", "loop:=true"])
+        b.start("bag_replay", replay_args(DEMO_BAG, "loop:=true"))
         probe.wait_for(_playing_since(probe, 0), 60, "executor playing a chunk")
         time.sleep(2.0)
 

@@ -9,7 +9,7 @@ import time
 import pytest
 
 import msg_adapters as ma
-from stack_harness import DEMO_BAG, Probe, model_ready, rewrite_bag, start_stack
+from stack_harness import DEMO_BAG, Probe, model_ready, replay_args, rewrite_bag, start_stack
 
 pytestmark = pytest.mark.timeout(400)
 
@@ -47,7 +47,7 @@ def test_camera_gap_pauses_inference_and_bad_stamps_are_rejected(tmp_path):
     try:
         probe.wait_for(model_ready(probe), 150, "inference node ready")
         t0 = time.monotonic()
-        b.start("bag_replay", [f"bag:={bag}"])
+        b.start("bag_replay", replay_args(bag))
         infer = "dextacwam/inference_node/inference"
         probe.wait_for(lambda: any(d.name == infer and d.level == ma.STALE and "camera/head" in d.message
                                    for d in probe.diag if d.t > t0), 20, "inference STALE naming camera/head")

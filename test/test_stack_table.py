@@ -33,7 +33,9 @@ def test_the_model_workers_run_above_ingestion_and_below_the_executor():
     for model in ("inference_node", "compressor_node"):
         assert 0 < by[model].worker_priority < by[model].spin_priority < by["executor_node"].spin_priority
         assert f"'DEXTACWAM_WORKER_PRIORITY': '{by[model].worker_priority}'" in stack.render_launch()
-    assert by["tactile_node"].worker_priority == by["tactile_node"].spin_priority == 0
+    for ingest in ("tactile_node", "camera_node"):
+        assert 0 < by[ingest].process_priority < by["inference_node"].worker_priority
+        assert f"'DEXTACWAM_PROCESS_PRIORITY': '{by[ingest].process_priority}'" in stack.render_launch()
 
 
 def test_bag_replay_publishes_only_the_topics_the_stack_subscribes_to():

@@ -9,7 +9,7 @@ import time
 import pytest
 
 import msg_adapters as ma
-from stack_harness import DEMO_BAG, Probe, model_ready, rewrite_bag, start_stack
+from stack_harness import DEMO_BAG, Probe, model_ready, replay_args, rewrite_bag, start_stack
 
 pytestmark = pytest.mark.timeout(400)
 
@@ -35,7 +35,7 @@ def test_blank_finger_short_gap_filled_long_gap_holds_then_recovers(tmp_path):
 
         left_stacks = probe.watch(Image, probe.lay.topic("tactile", hand="left"))
         t_start = time.monotonic()
-        b.start("bag_replay", [f"bag:={bag}"])
+        b.start("bag_replay", replay_args(bag))
         left, right = "dextacwam/tactile_node/left", "dextacwam/tactile_node/right"
         probe.wait_for(lambda: any(d.name == left and d.level == ma.ERROR and "index" in str(d.values)
                                    for d in probe.diag if d.t > t_start), 20, "left hand unavailable (long gap)")

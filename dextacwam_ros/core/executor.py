@@ -52,6 +52,7 @@ class ExecutorParams:
     se3_tol: float = 1e-3  # max deviation from SE(3) of relative and anchor poses
     restart_jump_s: float = 1.0  # clock jump backwards that resets the executor (bag restart)
     state_timeout_s: float = 0.5  # no measured state this long: the robot's inputs stopped (holds are not idle ticks)
+    warmup_chunks: int = 3  # holds before this many chunks were accepted are warm-up (idle_ticks_warmup)
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> ExecutorParams:
@@ -62,9 +63,9 @@ class ExecutorParams:
             raise ParamError(f"ExecutorParams: unknown parameter(s) {unknown}; known: {sorted(known)}")
         kw: dict[str, Any] = {}
         for name, value in d.items():
-            if name == "blend_steps":
+            if name in ("blend_steps", "warmup_chunks"):
                 if isinstance(value, bool) or not float(value).is_integer():
-                    raise ParamError(f"ExecutorParams.blend_steps must be an integer, got {value!r}")
+                    raise ParamError(f"ExecutorParams.{name} must be an integer, got {value!r}")
                 kw[name] = int(value)
             elif name in ("hand_q_min", "hand_q_max"):
                 kw[name] = [float(v) for v in value] if isinstance(value, (list, tuple, np.ndarray)) else float(value)
@@ -84,6 +85,8 @@ class ExecutorParams:
         """Raise ParamError for out-of-range values."""
         if self.blend_steps < 0:
             raise ParamError(f"ExecutorParams.blend_steps must be >= 0, got {self.blend_steps}")
+        if self.warmup_chunks < 0:
+            raise ParamError(f"ExecutorParams.warmup_chunks must be >= 0, got {self.warmup_chunks}")
         for name in ("max_chunk_age_s", "max_trans_m_per_tick", "max_rot_rad_per_tick", "max_hand_rad_per_tick",
                      "max_rel_trans_m", "max_rel_rot_rad", "se3_tol", "restart_jump_s", "state_timeout_s"):
             v = getattr(self, name)
@@ -189,7 +192,7 @@ _MAX_QUEUED = 4
 
 
 def _counter_names() -> list[str]:
-    base = ["ticks", "idle_ticks", "held_inputs_stopped", "ticks_before_first_chunk", "not_ready_ticks", "skipped_steps",
+    base = ["ticks", "idle_ticks", "idle_ticks_warmup", "held_inputs_stopped", "ticks_before_first_chunk", "not_ready_ticks", "skipped_steps",
             "skipped_steps_latency", "skipped_steps_late", "repeated_steps", "clamp_pose", "clamp_hand",
             "clamped_ticks", "blends", "chunk_switches", "accepted", "rejected", "exhausted", "time_resets",
             "dropped_unplayed"]
@@ -399,7 +402,13 @@ class ChunkExecutor:
             # idle = starved while the robot is live (a latency miss); a hold after its state
             # stream stopped (robot stopped, bag ended) is counted apart
             stopped = self._measured_ns is None or now_ns - self._measured_ns > self.params.state_timeout_s * 1e9
-            c["held_inputs_stopped" if stopped else "idle_ticks"] += 1
+            if stopped:
+                c["held_inputs_stopped"] += 1
+            elif c["accepted"] < self.params.warmup_chunks:
+                # the first chunks from live data are still slow (cold paths in every process)
+                c["idle_ticks_warmup"] += 1
+            else:
+                c["idle_ticks"] += 1
             return self._command(now_ns, ExecStatus.HOLDING_EXHAUSTED, self._last_out, None, None, 0, False, 1.0)
         c["ticks_before_first_chunk"] += 1
         seed = self._measured_out()

@@ -42,6 +42,7 @@ _PARAM_DOCS = {
     "hand_q_max": "hand joint upper limit, rad",
     "se3_tol": "max deviation from a rigid transform for poses",
     "restart_jump_s": "clock jump backwards that resets the executor (bag restart)",
+    "warmup_chunks": "holds before this many chunks were accepted count as warm-up (idle_ticks_warmup), not idle ticks",
     "state_timeout_s": "no joint state / EE pose this long: the robot's inputs stopped; holds then are not counted as idle ticks",
 }
 

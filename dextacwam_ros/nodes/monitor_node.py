@@ -51,6 +51,7 @@ HEADLINE = (
     ("tick_jitter_ms.p99", "executor_node", "tick_jitter_ms.p99"),
     ("tick_jitter_ms.max", "executor_node", "tick_jitter_ms.max"),
     ("idle_ticks", "executor_node", "executor.idle_ticks"),
+    ("idle_ticks_warmup", "executor_node", "executor.idle_ticks_warmup"),
     ("held_inputs_stopped", "executor_node", "executor.held_inputs_stopped"),
     ("skipped_steps", "executor_node", "executor.skipped_steps"),
     ("clamped_ticks", "executor_node", "executor.clamped_ticks"),

@@ -18,8 +18,22 @@ from dextacwam_ros.ros_env import configure_ros_env
 from dextacwam_ros.stopflag import StopFlag
 
 
+def _raise_process_priority() -> None:
+    """SCHED_FIFO for the whole process where $DEXTACWAM_PROCESS_PRIORITY asks for it: set on the
+    main thread before rclpy starts, so every thread created after it (the middleware's receive
+    threads included) inherits it."""
+    prio = int(os.environ.get("DEXTACWAM_PROCESS_PRIORITY", "0"))
+    if prio <= 0:
+        return
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+    except (PermissionError, OSError):
+        print("[runner] no real-time priority for the process", file=sys.stderr)
+
+
 def run_node(factory: Callable[[], Any], args: Sequence[str] | None = None, threads: int = 1) -> int:
     configure_ros_env()
+    _raise_process_priority()
     import rclpy
     from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
