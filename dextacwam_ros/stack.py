@@ -29,11 +29,13 @@ class NodeSpec:
 # Start order matters only for readiness: consumers first, so no early message is lost.
 NODES: tuple[NodeSpec, ...] = (
     # executor: its spin thread holds the executor lock while offering a chunk; at real-time priority it
-    # is not preempted there while the (higher-priority) tick thread waits for the lock
+    # is not preempted there while the (higher-priority) tick thread waits for the lock. Every other
+    # thread of the process is real-time too (process_priority): a normal-priority thread holding the
+    # GIL while the cores are busy with real-time work stalled the tick thread (13-32 missed ticks).
     NodeSpec("executor_node", "dextacwam_ros.nodes.executor_node", "30 Hz chunk executor: latency matching, blending, clamps, hold",
-             spin_priority=40),
+             spin_priority=40, process_priority=40),
     NodeSpec("inference_node", "dextacwam_ros.nodes.inference_node", "world-model/action server: asynchronous 54-step chunk inference", torch_threads=1,
-             spin_priority=20, worker_priority=10),
+             spin_priority=20, worker_priority=10, process_priority=10),
     # Model nodes: compressor and inference run one after the other (request -> latents -> chunk), each
     # on one torch thread at SCHED_FIFO 10, above ingestion, below the executor and the spin threads:
     # on the 2-core demo machine that keeps one core for the chunk's critical path and leaves the other
@@ -42,13 +44,14 @@ NODES: tuple[NodeSpec, ...] = (
     # Ingestion (camera, tactile) runs at FIFO 5, every thread of it (middleware included): below the
     # model, above the monitor and anything else on the machine, so it is not starved behind them.
     NodeSpec("compressor_node", "dextacwam_ros.nodes.compressor_node", "tactile compression: gray->RGB, frozen VAE, finger- and pose-aware compressor", torch_threads=1,
-             spin_priority=20, worker_priority=10),
+             spin_priority=20, worker_priority=10, process_priority=10),
     NodeSpec("tactile_node", "dextacwam_ros.nodes.tactile_node", "tactile-image ingestion: 10 fingertips -> 2 synchronised hand stacks, health",
              process_priority=5),
     NodeSpec("camera_node", "dextacwam_ros.nodes.camera_node", "camera ingestion: decode, RGB 192x256 antialiased",
              process_priority=5),
     NodeSpec("monitor_node", "dextacwam_ros.nodes.monitor_node", "latency/health report and command recording to a bag", core=False),
-    NodeSpec("bag_replay", "dextacwam_ros.nodes.bag_replay", "replay a recorded bag on its topics in real time (stands in for the robot)", core=False),
+    NodeSpec("bag_replay", "dextacwam_ros.nodes.bag_replay", "replay a recorded bag on its topics in real time (stands in for the robot)", core=False,
+             process_priority=30),  # as its publishing thread (see the executor)
 )
 
 # Executables that are not ROS nodes (console tools).

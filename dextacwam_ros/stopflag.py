@@ -12,7 +12,9 @@ import time
 
 
 class StopFlag:
-    def __init__(self, poll_s: float = 0.02) -> None:
+    def __init__(self, poll_s: float = 0.1) -> None:
+        # not much shorter: each wake-up takes the GIL on a normal-priority thread, which a
+        # real-time thread of the same process (the executor's tick) may then have to wait for
         self._stop = False
         self._poll_s = poll_s
 

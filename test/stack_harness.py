@@ -135,19 +135,6 @@ class Probe:
 
         return self.node.create_publisher(msg_type, topic, SENSOR_QOS)
 
-    def watch(self, msg_type: type, topic: str) -> list[tuple[float, int]]:
-        """Record (arrival time (monotonic), header stamp ns) of a topic's messages; returns the live list."""
-        from dextacwam_ros.nodes.common import SENSOR_QOS
-
-        times: list[tuple[float, int]] = []
-
-        def on_msg(msg: Any) -> None:
-            with self.lock:
-                times.append((time.monotonic(), ma.time_to_ns(msg.header.stamp)))
-
-        self.node.create_subscription(msg_type, topic, on_msg, SENSOR_QOS)
-        return times
-
     def now_ns(self) -> int:
         return int(self.node.get_clock().now().nanoseconds)
 

@@ -4,6 +4,7 @@ frames again -> recovery; a short blank run is filled (WARN) and chunks keep com
 
 from __future__ import annotations
 
+import re
 import time
 
 import pytest
@@ -31,9 +32,6 @@ def test_blank_finger_short_gap_filled_long_gap_holds_then_recovers(tmp_path):
     probe = Probe()
     try:
         probe.wait_for(model_ready(probe), 150, "inference node ready")
-        from sensor_msgs.msg import Image
-
-        left_stacks = probe.watch(Image, probe.lay.topic("tactile", hand="left"))
         t_start = time.monotonic()
         b.start("bag_replay", replay_args(bag))
         left, right = "dextacwam/tactile_node/left", "dextacwam/tactile_node/right"
@@ -46,16 +44,20 @@ def test_blank_finger_short_gap_filled_long_gap_holds_then_recovers(tmp_path):
         probe.wait_for(lambda: any(d.name == left and d.level == ma.OK and d.t > t_err for d in probe.diag), 15,
                        "left hand recovered after live frames")
         t_ok = next(d.t for d in probe.diag if d.name == left and d.level == ma.OK and d.t > t_err)
-        with probe.lock:
-            # the withheld stretch, in capture time: the gap in the left hand's stack stamps
-            stamps = sorted(st for _, st in left_stacks)
-            chunk_t0 = list(probe.chunk_stamps)
-        g0, g1 = max(zip(stamps, stamps[1:]), key=lambda g: g[1] - g[0])
-        assert g1 - g0 > 1.5e9, f"the left hand was withheld for only {(g1 - g0) / 1e9:.2f} s"
-        # no chunk was computed from an observation inside it (chunk stamp = its observation time)
-        during = [t for t in chunk_t0 if g0 < t < g1]
-        assert not during, f"{len(during)} chunks were computed while the left hand was unavailable"
         probe.wait_for(lambda: any(t > t_ok for t in probe.chunks), 10, "chunks again after recovery")
+        # The left hand is withheld from at most 0.5 s after its blank run starts (5 frames may be
+        # filled) until at least its end (recovery needs live frames): in capture time, from the
+        # replay's restamp rule (its log), not from what this process happened to receive.
+        m = re.search(r"loop 0: header\.stamp = (\d+) \+ \(original - (\d+)", (tmp_path / "logs" / "bag_replay.log").read_text())
+        assert m, "bag_replay did not log its restamp rule"
+        start_ns = int(m.group(1))
+        lo, hi = start_ns + int((LONG[0] + 0.5) * 1e9), start_ns + int(LONG[1] * 1e9)
+        with probe.lock:
+            chunk_t0 = list(probe.chunk_stamps)
+        assert any(t < lo for t in chunk_t0) and any(t > hi for t in chunk_t0), "chunks on both sides of the fault"
+        # no chunk was computed from an observation inside it (chunk stamp = its observation time)
+        during = [t for t in chunk_t0 if lo < t < hi]
+        assert not during, f"{len(during)} chunks were computed while the left hand was unavailable: {[(t - lo) / 1e6 for t in during]}"
         probe.wait_for(lambda: any(d.name == right and d.level == ma.WARN and "degraded" in d.message
                                    for d in probe.diag if d.t > t_ok), 10, "right hand DEGRADED (short gap filled)")
         t_deg = next(d.t for d in probe.diag if d.name == right and d.level == ma.WARN and d.t > t_ok)

@@ -83,6 +83,7 @@ class MonitorNode(StackNode):
         self.t_first: int | None = None
         self._writer: Any = None
         self._writer_lock = threading.Lock()
+        self._closing = False
         self.recorded = 0
         topics: dict[str, type] = {lay.topic("ee_target", hand=h): PoseStamped for h in lay.hands}
         topics[lay.topic("hand_joint_command")] = JointState
@@ -109,11 +110,18 @@ class MonitorNode(StackNode):
             self._writer.add_topic(topic, msgtype)
 
     def _on_raw(self, topic: str, cls: type, raw: bytes) -> None:
+        # one lock over recording and counting, so the bag and the report hold the same messages
+        # (on_shutdown closes both under it)
+        with self._writer_lock:
+            if self._closing:
+                return
+            self._take(topic, cls, raw)
+
+    def _take(self, topic: str, cls: type, raw: bytes) -> None:
         now = self.now_ns()
         if self._writer is not None:
-            with self._writer_lock:
-                self._writer.write(topic, raw, now, msgtype=self.types[topic])
-                self.recorded += 1
+            self._writer.write(topic, raw, now, msgtype=self.types[topic])
+            self.recorded += 1
         msg = deserialize_message(raw, cls)
         with self._lock:
             if self.t_first is None:
@@ -125,10 +133,13 @@ class MonitorNode(StackNode):
             elif cls is JointState:
                 self._on_hand(msg, now)
             elif cls is MultiDOFJointTrajectory:
+                # period between the chunks' observation times (their stamps): this subscriber's
+                # arrival times would add its own scheduling delays
+                t_obs = stamp_ns(msg.header.stamp)
                 self.chunks += 1
                 if self.last_chunk_ns is not None:
-                    self.chunk_period.add((now - self.last_chunk_ns) / 1e6)
-                self.last_chunk_ns = now
+                    self.chunk_period.add((t_obs - self.last_chunk_ns) / 1e6)
+                self.last_chunk_ns = t_obs
 
     def _on_diag(self, topic: str, msg: DiagnosticArray, now: int) -> None:
         latency = topic == self.layout.topic("latency")
@@ -215,11 +226,12 @@ class MonitorNode(StackNode):
         os.replace(tmp, path)
 
     def on_shutdown(self) -> None:
-        self.write_report()
-        if self._writer is not None:
-            with self._writer_lock:
+        with self._writer_lock:
+            self._closing = True  # nothing recorded or counted after this: bag and report agree
+            if self._writer is not None:
                 self._writer.close()
                 self._writer = None
+        self.write_report()
 
 
 def _num(v: str | None) -> float | None:
