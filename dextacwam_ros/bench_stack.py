@@ -84,8 +84,9 @@ def render(a: dict, s: dict, bag: Path) -> str:
     for n, r in sorted(a.get("processes", {}).items()):
         lines.append(f"| {n} | {r['cpu_pct']} | {r['rss_peak_mb']} |")
     idle_a, idle_s = sa["idle_ticks"] or 0, ss["idle_ticks"] or 0
-    lines += ["", f"Idle ticks removed by asynchronous inference: {_f(idle_s, 0)} -> {_f(idle_a, 0)} "
-              f"(over {rs['commands']} and {ra['commands']} commands).", END]
+    warm_a, warm_s = sa.get("idle_ticks_warmup") or 0, ss.get("idle_ticks_warmup") or 0
+    lines += ["", f"Idle ticks removed by asynchronous inference: {_f(idle_s, 0)} -> {_f(idle_a, 0)}, and "
+              f"{_f(warm_s, 0)} -> {_f(warm_a, 0)} before the 3rd chunk (over {rs['commands']} and {ra['commands']} commands).", END]
     return "\n".join(lines) + "\n"
 
 
