@@ -2,8 +2,8 @@
 
 `threading.Event.set()` takes the event's (non-reentrant) condition lock. Called from a signal
 handler while the main thread itself holds that lock (inside `Event.wait`, between waking and
-returning), it deadlocks the process: a bring-up hung this way on SIGINT, leaving its nodes
-running. `StopFlag.set()` only assigns an attribute; `wait()` polls.
+returning), it deadlocks the process (a bring-up hung on SIGINT, most likely this way, leaving
+its nodes running). `StopFlag.set()` only assigns an attribute; `wait()` polls.
 """
 
 from __future__ import annotations
