@@ -77,8 +77,6 @@ class Bringup:
             env.setdefault("DEXTACWAM_SPIN_PRIORITY", str(spec.spin_priority))
         if spec.process_priority:
             env.setdefault("DEXTACWAM_PROCESS_PRIORITY", str(spec.process_priority))
-        if spec.worker_priority:
-            env.setdefault("DEXTACWAM_WORKER_PRIORITY", str(spec.worker_priority))
         log_path = self.log_dir / f"{name}.log"
         fh = open(log_path, "wb")  # noqa: SIM115 - owned by the child for its lifetime
         proc = subprocess.Popen(self.command(spec, extra), stdout=fh, stderr=subprocess.STDOUT, env=env,
@@ -163,8 +161,7 @@ def merge_overrides(params_file: Path, node: str, kvs: list[str]) -> dict:
 def replay_topics(bag: Path, params_file: Path, overrides: dict[str, list[str]]) -> list[str]:
     """The bag's topics that the stack subscribes to (the configured cameras, fingertips, joint
     states, EE poses). Replaying the others (unused cameras, wrenches, recorded commands) only costs
-    CPU: on the 2-core demo machine the two unused 30 Hz wrist cameras alone added ~40 % to the
-    observation->chunk latency (docs/architecture.md)."""
+    CPU on a machine the stack shares with the replay."""
     from dextacwam_ros.bagio import open_bag
     from dextacwam_ros.layout import load_layout
 
@@ -177,6 +174,11 @@ def replay_topics(bag: Path, params_file: Path, overrides: dict[str, list[str]])
     if not chosen:
         raise SystemExit(f"[bringup] {bag} holds none of the stack's input topics {wanted}; it has {sorted(present)}")
     return chosen
+
+
+def replay_topics_param(bag: Path, params_file: Path, overrides: dict[str, list[str]]) -> str:
+    """The bag_replay `topics` parameter (`topics:=[...]`) for replay_topics()."""
+    return "topics:=[" + ",".join(f"'{t}'" for t in replay_topics(bag, params_file, overrides)) + "]"
 
 
 class ReadyWatcher:
@@ -300,8 +302,7 @@ def run(a: argparse.Namespace) -> int:
         if a.bag:
             extra = [f"bag:={a.bag.resolve()}", f"rate:={a.rate}", f"loop:={'true' if a.loop else 'false'}"]
             if not a.all_topics:
-                topics = replay_topics(a.bag, a.params, overrides)
-                extra.append("topics:=[" + ",".join(f"'{t}'" for t in topics) + "]")
+                extra.append(replay_topics_param(a.bag, a.params, overrides))
             replay = b.start("bag_replay", extra)
             print(f"[bringup] replaying {a.bag} at {a.rate}x", flush=True)
         t_replay = time.monotonic()

@@ -22,7 +22,6 @@ class NodeSpec:
     core: bool = True         # part of the five-node stack (else a tool started on request)
     torch_threads: int = 1    # OMP/MKL threads given to the process
     spin_priority: int = 0    # SCHED_FIFO priority of the spin (message) thread where permitted; 0: normal
-    worker_priority: int = 0  # SCHED_FIFO priority of the model worker thread (and its torch pool); 0: normal
     process_priority: int = 0  # SCHED_FIFO priority of every thread of the process (middleware included); 0: normal
 
 
@@ -35,16 +34,16 @@ NODES: tuple[NodeSpec, ...] = (
     NodeSpec("executor_node", "dextacwam_ros.nodes.executor_node", "30 Hz chunk executor: latency matching, blending, clamps, hold",
              spin_priority=40, process_priority=40),
     NodeSpec("inference_node", "dextacwam_ros.nodes.inference_node", "world-model/action server: asynchronous 54-step chunk inference", torch_threads=1,
-             spin_priority=20, worker_priority=10, process_priority=10),
+             spin_priority=20, process_priority=10),
     # Model nodes: compressor and inference run one after the other (request -> latents -> chunk), each
-    # on one torch thread at SCHED_FIFO 10, above ingestion, below the executor and the spin threads:
+    # on one torch thread, the whole process (model worker included) at SCHED_FIFO 10, above ingestion, below the executor and the spin threads:
     # on the 2-core demo machine that keeps one core for the chunk's critical path and leaves the other
     # to ingestion. Measured (docs/architecture.md): time-sliced with ingestion at normal priority the
     # chunk took ~1 s (idle ticks); two threads at FIFO lose more to the other core's preemptions.
     # Ingestion (camera, tactile) runs at FIFO 5, every thread of it (middleware included): below the
     # model, above the monitor and anything else on the machine, so it is not starved behind them.
     NodeSpec("compressor_node", "dextacwam_ros.nodes.compressor_node", "tactile compression: gray->RGB, frozen VAE, finger- and pose-aware compressor", torch_threads=1,
-             spin_priority=20, worker_priority=10, process_priority=10),
+             spin_priority=20, process_priority=10),
     NodeSpec("tactile_node", "dextacwam_ros.nodes.tactile_node", "tactile-image ingestion: 10 fingertips -> 2 synchronised hand stacks, health",
              process_priority=5),
     NodeSpec("camera_node", "dextacwam_ros.nodes.camera_node", "camera ingestion: decode, RGB 192x256 antialiased",
@@ -122,7 +121,7 @@ def render_launch() -> str:
                 "                        parameters=[params], output='screen',",
                 f"                        additional_env={{'OMP_NUM_THREADS': '{s.torch_threads}', "
                 f"'DEXTACWAM_TORCH_THREADS': '{s.torch_threads}', 'DEXTACWAM_SPIN_PRIORITY': '{s.spin_priority}', "
-                f"'DEXTACWAM_WORKER_PRIORITY': '{s.worker_priority}', 'DEXTACWAM_PROCESS_PRIORITY': '{s.process_priority}'}}))",
+                f"'DEXTACWAM_PROCESS_PRIORITY': '{s.process_priority}'}}))",
             ]
     lines += ["    return LaunchDescription(actions)", ""]
     return "\n".join(lines)

@@ -148,10 +148,9 @@ class Probe:
 def replay_args(bag: Path, *extra: str) -> list[str]:
     """bag_replay parameters as the bring-up gives them: the bag, and only the topics the stack
     subscribes to (dextacwam_ros.bringup.replay_topics)."""
-    from dextacwam_ros.bringup import replay_topics
+    from dextacwam_ros.bringup import replay_topics_param
 
-    topics = replay_topics(bag, params_dir() / "stack.yaml", {})
-    return [f"bag:={bag}", "topics:=[" + ",".join(f"'{t}'" for t in topics) + "]", *extra]
+    return [f"bag:={bag}", replay_topics_param(bag, params_dir() / "stack.yaml", {}), *extra]
 
 
 def start_stack(tmp: Path, nodes: list[str] | None = None, overrides: dict[str, list[str]] | None = None) -> Bringup:

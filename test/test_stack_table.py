@@ -31,10 +31,10 @@ def test_console_scripts_cover_every_node_module():
 def test_the_model_workers_run_above_ingestion_and_below_the_executor():
     by = {s.name: s for s in stack.NODES}
     for model in ("inference_node", "compressor_node"):
-        assert 0 < by[model].worker_priority < by[model].spin_priority < by["executor_node"].spin_priority
-        assert f"'DEXTACWAM_WORKER_PRIORITY': '{by[model].worker_priority}'" in stack.render_launch()
+        assert 0 < by[model].process_priority < by[model].spin_priority < by["executor_node"].spin_priority
+        assert f"'DEXTACWAM_PROCESS_PRIORITY': '{by[model].process_priority}'" in stack.render_launch()
     for ingest in ("tactile_node", "camera_node"):
-        assert 0 < by[ingest].process_priority < by["inference_node"].worker_priority
+        assert 0 < by[ingest].process_priority < by["inference_node"].process_priority
         assert f"'DEXTACWAM_PROCESS_PRIORITY': '{by[ingest].process_priority}'" in stack.render_launch()
 
 

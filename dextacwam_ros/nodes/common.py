@@ -99,9 +99,7 @@ class StackNode(Node):
         return super().create_subscription(msg_type, topic, self._guard(callback, f"callback on {topic}"), qos, **kw)
 
     def create_timer(self, period_s: float, callback: Any, **kw: Any) -> Any:  # type: ignore[override]
-        guarded = self._guard(callback, f"timer {getattr(callback, '__name__', '')}")
-        # the events executor hands timer callbacks a TimerInfo argument; ours take none
-        return super().create_timer(period_s, lambda *_info: guarded(), **kw)
+        return super().create_timer(period_s, self._guard(callback, f"timer {getattr(callback, '__name__', '')}"), **kw)
 
     # -- parameters ---------------------------------------------------------------------------
     def declare(self, name: str, default: Any, description: str) -> Any:
@@ -159,20 +157,6 @@ class StackNode(Node):
         return int(self.get_clock().now().nanoseconds)
 
     # -- health ---------------------------------------------------------------------------------
-    def raise_worker_priority(self) -> None:
-        """Model worker thread (call first thing in it, before torch creates its thread pool, which
-        inherits the policy): SCHED_FIFO at $DEXTACWAM_WORKER_PRIORITY where permitted, so the
-        chunk's critical path (compress -> infer) is not time-sliced with ingestion of frames that
-        no inference will use; the executor and the spin threads stay above it."""
-        prio = int(os.environ.get("DEXTACWAM_WORKER_PRIORITY", "0"))
-        if prio <= 0:
-            return
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))  # this thread (and its pool)
-            self.get_logger().info(f"model worker: SCHED_FIFO priority {prio}")
-        except (PermissionError, OSError) as exc:
-            self.get_logger().warning(f"model worker: normal scheduling (SCHED_FIFO refused: {exc})")
-
     def set_health(self, component: str, level: int, message: str, sticky: bool = False, **values: Any) -> None:
         """Set the status of one component (e.g. a camera, a hand); published on /diagnostics.
 

@@ -124,7 +124,6 @@ class CompressorNode(StackNode):
 
     # -- work -----------------------------------------------------------------------------------
     def _work(self) -> None:
-        self.raise_worker_priority()
         try:
             self._load()
         except Exception as exc:  # noqa: BLE001 - reported; the node stays up and says why

@@ -247,7 +247,6 @@ class InferenceNode(StackNode):
 
     # -- worker ---------------------------------------------------------------------------------
     def _work(self) -> None:
-        self.raise_worker_priority()
         try:
             self._load_model()
             self._warm_up()
