@@ -7,7 +7,7 @@ memory_frames: 4
 video_chunk_frames: 9
 num_visual_views: 1
 tactile_mode: compressed
-tactile_adapter: per_finger   # gray->RGB 1x1 conv per finger slot (or "shared": one for all)
+tactile_adapter: shared       # gray->RGB: one Conv2d(1->3, k=1) for all fingers (authors), or per_finger
 vae:
   path: null
   seed: 0
@@ -17,29 +17,33 @@ vae:
   patch_size: 4
   patch_size_t: 1
   scaling_factor: 1.0
-compressor:
+compressor:               # authors' compressor structure with minimal widths
   variant: full
   heads: 8
   set_layers: 1
   ffn_dim: 128
+  dropout: 0.0
   pose_hidden: 32
   st_blocks: 1
   st_heads: 8
   st_ffn_dim: 128
+  flow_decoder_channels: 16  # stage-1 flow heads (authors: 64)
+  flow_channels: 3
+  flow_pre_head: true
 dit:
-  path: null
   num_layers: 2
   heads: 2
   head_dim: 64            # width 128 = latent channels (a narrower proj_out could not span the velocity)
   caption_channels: 16
   text_tokens: 2
   num_tasks: 2
+  task_source: learned
+  max_views: null
   cross_view_every: 3
   tactile_future_input: noise
 action:
-  heads: 2
-  head_dim: 32
-  width: 256              # >= action width 226, so proj_out can span any velocity
+  heads: 8
+  head_dim: 32            # width 256 >= the 226 action channels
   ffn_mult: 1
   kv_norm: true
   kv_norm_eps: 1.0e-6

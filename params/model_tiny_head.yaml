@@ -8,7 +8,7 @@ memory_frames: 4
 video_chunk_frames: 9
 num_visual_views: 1
 tactile_mode: compressed
-tactile_adapter: per_finger   # gray->RGB 1x1 conv per finger slot (or "shared": one for all)
+tactile_adapter: shared       # gray->RGB: one Conv2d(1->3, k=1) for all fingers (authors), or per_finger
 vae:                      # diffusers AutoencoderKLLTXVideo; same 32x spatial / 8x temporal compression
   path: null              # local LTX VAE dir or .safetensors; null -> built from config with `seed`
   seed: 0
@@ -23,24 +23,28 @@ compressor:               # authors' compressor sizes (they are small already)
   heads: 8
   set_layers: 3
   ffn_dim: 1024
-  pose_hidden: 128
+  dropout: 0.0
+  pose_hidden: null       # null -> latent_channels (authors: 128)
   st_blocks: 2
   st_heads: 8
   st_ffn_dim: 512
+  flow_decoder_channels: 64  # stage-1 LTX-style flow heads (authors)
+  flow_channels: 3        # dx, dy, divergence
+  flow_pre_head: true     # per-finger pre-fusion head (stage-1 checkpoints carry it)
 dit:
-  path: null
   num_layers: 4           # blocks 0 and 3 attend across views, 1 and 2 within each view
   heads: 4
   head_dim: 64            # width 256
   caption_channels: 64
   text_tokens: 4
   num_tasks: 8
+  task_source: learned  # one learned token set per task id (no text encoder on the robot PC)
+  max_views: null
   cross_view_every: 3
   tactile_future_input: noise
 action:
-  heads: 4
-  head_dim: 32            # attention width 128 (the cross-attention over all view tokens is the cost)
-  width: 256              # residual width: must be >= the action width (226) so proj_out spans any velocity
+  heads: 8
+  head_dim: 32            # width 256 >= the 226 action channels, so proj_out spans any velocity
   ffn_mult: 4
   kv_norm: true
   kv_norm_eps: 1.0e-6

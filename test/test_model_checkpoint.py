@@ -35,7 +35,7 @@ def _obs(cfg):
     return Observation(
         visual=torch.randn(cfg.num_visual_views, 128, 4, 6, 8, generator=g),
         tactile=torch.randn(cfg.num_tactile_views, 128, 6, 6, 8, generator=g),
-        state=torch.rand(90, generator=g) * 2 - 1,
+        state=torch.rand(226, generator=g) * 2 - 1,
         task=1,
     )
 
@@ -139,13 +139,13 @@ def test_embedded_config_that_disagrees_with_the_tensors_is_refused(micro, tmp_p
 
     def edit(t, meta):
         c = json.loads(meta["config"])
-        c["action"]["width"] = 240  # residual width 240 instead of 256
+        c["action"]["head_dim"] = 30  # action width 8 x 30 = 240 instead of 256
         meta["config"] = json.dumps(c)
         return t, meta
 
     bad = tmp_path / "bad.safetensors"
     _rewrite(path, bad, edit)
-    with pytest.raises(CheckpointError, match=r"\d+ mis-shaped .*'action_expert.action_in.weight: file \[256, 226\] vs model \[240, 226\]'"):
+    with pytest.raises(CheckpointError, match=r"\d+ mis-shaped .*'action_expert.blocks.0.attn1.to_q.weight: file \[256, 256\] vs model \[240, 240\]'"):
         load_checkpoint(bad)
 
 
@@ -174,27 +174,16 @@ def test_norm_stats_maths_and_validation(tmp_path):
         save_checkpoint(tmp_path / "x.safetensors", build_model(cfg), NormStats.identity(45, 68))
 
 
-def test_vae_and_transformer_load_from_local_upstream_weights(micro, tmp_path):
+def test_vae_loads_from_local_upstream_weights(micro, tmp_path):
     cfg, m = micro
     m.vae.save_pretrained(str(tmp_path / "vae_dir"), safe_serialization=True)
     save_file({k: v.contiguous() for k, v in m.vae.state_dict().items()}, str(tmp_path / "vae.safetensors"))
-    save_file(
-        {k: v.contiguous() for k, v in m.world_model.transformer.state_dict().items()}, str(tmp_path / "dit.safetensors")
-    )
     frames = torch.randint(0, 256, (1, 192, 256, 3), dtype=torch.uint8)
     ref = m.encode_visual(frames)
     for vae_path in (tmp_path / "vae_dir", tmp_path / "vae.safetensors"):
-        c = cfg.replace(vae={"path": str(vae_path), "seed": 123}, dit={"path": str(tmp_path / "dit.safetensors")})
-        m2 = build_model(c, seed=99)
+        m2 = build_model(cfg.replace(vae={"path": str(vae_path), "seed": 123}), seed=99)
         assert m2.vae_source.startswith("loaded from") and str(vae_path) in m2.vae_source
-        assert m2.world_model.source.startswith("loaded from")
         assert torch.equal(m2.encode_visual(frames), ref)
-        for k, v in m.world_model.transformer.state_dict().items():
-            assert torch.equal(m2.world_model.transformer.state_dict()[k], v)
     seeded = build_model(cfg.replace(vae={"seed": 123}), seed=0)
     assert "built from config (seed 123" in seeded.vae_source
     assert not torch.equal(seeded.encode_visual(frames), ref)
-    wrong = tmp_path / "wrong.safetensors"
-    save_file({"proj_in.weight": torch.zeros(2, 2)}, str(wrong))
-    with pytest.raises(CheckpointError, match="LTX transformer weights .* missing"):
-        build_model(cfg.replace(dit={"path": str(wrong)}))

@@ -18,7 +18,7 @@ def test_world_model_and_action_losses_drop_10x_on_a_fixed_batch():
     clean = torch.randn(1, v, c, 1, 1, 1, generator=g).expand(1, v, c, t, h, w) + 0.1 * torch.randn(
         1, v, c, t, h, w, generator=g
     )
-    state = torch.rand(1, cfg.state_dim, generator=g) * 2 - 1
+    state = torch.rand(1, cfg.action_dim, generator=g) * 2 - 1
     ramp = torch.linspace(-1, 1, cfg.action_chunk).view(1, -1, 1)
     actions = (torch.rand(1, 1, cfg.action_dim, generator=g) * 2 - 1) + 0.05 * ramp
     noise_video = torch.randn(1, v, c, cfg.t_future, h, w, generator=g)

@@ -17,12 +17,13 @@ def test_paper_config_world_model_and_action_expert_sizes():
     ae = _count(m.action_expert)
     assert 1.9e9 <= wm <= 2.1e9, wm
     assert 150e6 <= ae <= 170e6, ae
-    assert len(m.action_expert.blocks) == len(m.world_model.transformer.transformer_blocks) == 28
-    # The LTX transformer keeps upstream parameter names (so its checkpoints map by name).
-    names = {n for n, _ in m.world_model.transformer.named_parameters()}
+    assert len(m.action_expert.blocks) == len(m.world_model.transformer_blocks) == 28
+    # Upstream parameter names (GE / DexTacWAM DiT) under the world_model prefix, so checkpoints map by table.
+    names = {n for n, _ in m.world_model.named_parameters()}
     for key in ("proj_in.weight", "time_embed.linear.weight", "caption_projection.linear_1.weight",
                 "transformer_blocks.27.attn1.to_q.weight", "transformer_blocks.0.ff.net.2.weight",
-                "scale_shift_table", "proj_out.weight"):
+                "scale_shift_table", "proj_out.weight", "view_embed", "view_ada.1.weight"):
         assert key in names, key
-    assert m.world_model.transformer.config.num_layers == 28
+    assert m.world_model.view_embed.shape == (5, 2048)  # upstream max_view 5: 3 cameras + 2 tactile hands
+    assert m.world_model.task_embed is None  # the paper config takes T5 caption embeddings
     assert m.world_model.inner_dim == 2048

@@ -21,7 +21,7 @@ def _obs(cfg, seed=0):
     return Observation(
         visual=torch.randn(cfg.num_visual_views, 128, cfg.memory_frames, h, w, generator=g),
         tactile=torch.randn(cfg.num_tactile_views, 128, cfg.t_lat, h, w, generator=g),
-        state=torch.rand(cfg.state_dim, generator=g) * 2 - 1,
+        state=torch.rand(cfg.action_dim, generator=g) * 2 - 1,
         task=1,
     )
 
@@ -85,7 +85,7 @@ def _hidden(m, cfg):
 def _action_out(m, cfg, hidden):
     g = torch.Generator().manual_seed(3)
     x = torch.randn(1, 54, 226, generator=g)
-    state = torch.rand(1, 90, generator=g)
+    state = torch.rand(1, cfg.action_dim, generator=g)
     n_vis = cfg.num_visual_views * cfg.tokens_per_view
     with torch.no_grad():
         cache = m.action_expert.build_cache(hidden, n_vis)
@@ -125,7 +125,7 @@ def test_bfloat16_compute_tracks_float32(tiny):
     cfg, m32 = tiny
     m16 = build_model(cfg, seed=0, dtype=torch.bfloat16)
     assert m16.dtype == torch.bfloat16 and m16.vae_dtype == torch.float32
-    assert m16.world_model.transformer.proj_in.weight.dtype == torch.bfloat16
+    assert m16.world_model.proj_in.weight.dtype == torch.bfloat16
     obs = _obs(cfg)
     a32 = ChunkPredictor(m32, num_steps=4).predict(obs).actions
     p16 = ChunkPredictor(m16, num_steps=4)

@@ -130,3 +130,28 @@ def state_vector(q_by_group: Mapping[str, Array], T_left: Array, T_right: Array,
             raise InputError(f"state_vector: block {name!r} contains non-finite values")
         parts.append(v)
     return np.concatenate(parts)
+
+
+def state_token_row(state: Array, layout: Layout) -> Array:
+    """The 226-D state token in the action layout (raw units): the state expressed as "hold still".
+
+    The authors feed the state to the action expert as one row of the action layout (136 action +
+    90 state echo). Here: forces 0, arm/hand joint targets = the measured joints, each relative EE
+    pose = identity (the anchor relative to itself), the state echo = the state itself. state
+    [..., 90] raw -> [..., 226] raw; normalise it with the action statistics.
+    """
+    s = np.asarray(state, dtype=np.float64)
+    if s.shape[-1] != layout.state.width:
+        raise InputError(f"state_token_row: state width {s.shape[-1]}, layout state is {layout.state.width}")
+    lead = s.shape[:-1]
+    out = np.zeros((*lead, layout.action.width), dtype=np.float64)
+    sa, ss = layout.action.slice, layout.state.slice
+    arms = [s[..., ss(f"{h}_arm_joints")] for h in layout.hands]
+    hands = [s[..., ss(f"{h}_hand_joints")] for h in layout.hands]
+    out[..., sa("arm_joints")] = np.concatenate(arms, axis=-1)
+    out[..., sa("hand_targets")] = np.concatenate(hands, axis=-1)
+    eye9 = se3.matrix_to_rel9(np.eye(4))
+    for h in layout.hands:
+        out[..., sa(f"{h}_rel_pose")] = eye9
+    out[..., sa("state")] = s
+    return out

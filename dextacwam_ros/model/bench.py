@@ -53,7 +53,7 @@ def deployment_step(cfg: ModelConfig, model: DexTacWAM) -> Callable[[], dict[str
         t0 = time.perf_counter()
         z = model.encode_visual(frames)  # first call: every memory slot holds the current frame
         obs = Observation(visual=z.expand(-1, -1, cfg.memory_frames, -1, -1).contiguous(), tactile=tactile,
-                          state=torch.zeros(cfg.state_dim), task=0)
+                          state=torch.zeros(cfg.action_dim), task=0)
         t1 = time.perf_counter()
         c1 = time.process_time()
         res = pred.predict(obs)
@@ -86,7 +86,7 @@ def views_step(c: ModelConfig, dtype: torch.dtype) -> Callable[[], dict[str, flo
     obs = Observation(
         visual=torch.randn(c.num_visual_views, c.latent_channels, c.memory_frames, h, w, generator=g),
         tactile=torch.randn(c.num_tactile_views, c.latent_channels, c.t_lat, h, w, generator=g),
-        state=torch.zeros(c.state_dim),
+        state=torch.zeros(c.action_dim),
         task=0,
     )
     return lambda: pred.predict(obs).timings_ms

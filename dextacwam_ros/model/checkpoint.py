@@ -24,7 +24,7 @@ FORMAT = "dextacwam_ros.model/1"
 MODEL_PREFIX = "model."
 STATS_PREFIX = "norm_stats."
 # Fields that may differ between a checkpoint and the expected config without changing the weights.
-_RUNTIME_FIELDS = {"name", "inference", "vae.path", "vae.seed", "dit.path", "loss"}
+_RUNTIME_FIELDS = {"name", "inference", "vae.path", "vae.seed", "loss"}
 
 
 @dataclass
@@ -47,6 +47,11 @@ def refuse_non_safetensors(path: Path) -> None:
         raise CheckpointError(f"{path}: no such checkpoint file")
     with open(path, "rb") as fh:
         head = fh.read(16)
+    if len(head) >= 9:
+        (n_header,) = struct.unpack("<Q", head[:8])
+        if head[8:9] == b"{" and 8 + n_header <= path.stat().st_size:
+            return  # safetensors: u64 header length, then the JSON header (checked before the pickle
+            # magic, because a header length whose low byte is 0x80 looks like a pickle opcode)
     if head[:1] == b"\x80" or head[:4] == b"PK\x03\x04":
         kind = "a pickle" if head[:1] == b"\x80" else "a torch.save zip (pickle inside)"
         raise CheckpointError(
@@ -55,9 +60,7 @@ def refuse_non_safetensors(path: Path) -> None:
         )
     if len(head) < 9:
         raise CheckpointError(f"{path}: too short to be a safetensors file ({len(head)} bytes)")
-    (n_header,) = struct.unpack("<Q", head[:8])
-    if head[8:9] != b"{" or n_header > path.stat().st_size:
-        raise CheckpointError(f"{path}: not a safetensors file (bad header)")
+    raise CheckpointError(f"{path}: not a safetensors file (bad header)")
 
 
 def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -131,7 +134,7 @@ def load_checkpoint(
         diffs = config_differences(cfg, config)
         if diffs:
             raise CheckpointError(f"{p}: checkpoint config does not match the expected config: " + "; ".join(diffs))
-    cfg = cfg.replace(vae={"path": None}, dit={"path": None})  # the weights come from this file
+    cfg = cfg.replace(vae={"path": None})  # the weights come from this file
 
     keys = list(fh.keys())
     model_keys = {k[len(MODEL_PREFIX):]: k for k in keys if k.startswith(MODEL_PREFIX)}

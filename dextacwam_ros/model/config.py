@@ -14,7 +14,10 @@ from dextacwam_ros.layout import Layout, load_layout, params_dir
 from dextacwam_ros.model.errors import ModelConfigError
 
 COMPRESSOR_VARIANTS: dict[str, dict[str, Any]] = {
-    # name in the paper's ablation table -> (pooling, pose injection, space-time refinement, finger ids)
+    # name in the paper's ablation table -> (pooling, pose injection, space-time refinement, finger ids).
+    # A variant only switches parts off; the parts it keeps have the same key names as in "full".
+    # "cross": one MHA of the hand query over the 5 finger tokens (q_norm, kv_norm, attn; the authors'
+    # FingerAttentionAdapter); "self": the 6-token pre-LN set encoder (blocks, final_ln).
     "cross_attn": {"pooling": "cross", "pose": False, "temporal": False, "finger_id": True},
     "self_attn": {"pooling": "self", "pose": False, "temporal": False, "finger_id": True},
     "self_attn_pose": {"pooling": "self", "pose": True, "temporal": False, "finger_id": True},
@@ -40,19 +43,23 @@ class VAEConfig:
 
 @dataclass(frozen=True)
 class CompressorConfig:
-    """Finger- and pose-aware tactile compressor (paper appendix "Multi-Finger Tactile Encoder")."""
+    """Finger- and pose-aware tactile compressor + stage-1 flow heads (the authors' v0d stage-1 encoder).
 
-    variant: str = "full"
-    heads: int = 8
-    set_layers: int = 3
-    ffn_dim: int = 1024
-    pose_hidden: int = 128
-    st_blocks: int = 2
+    Defaults are the authors' (configs/stage1_visual_vae_adapter.yaml, v0d_full).
+    """
+
+    variant: str = "full"  # a key of COMPRESSOR_VARIANTS (paper ablation rows)
+    heads: int = 8  # set-encoder / cross-attention heads
+    set_layers: int = 3  # pre-LN set-encoder blocks
+    ffn_dim: int = 1024  # set-encoder FFN width
+    dropout: float = 0.0  # set-encoder attention + FFN dropout (authors: adapter_dropout 0.0)
+    pose_hidden: int | None = None  # pose-encoder hidden width; None -> latent_channels (authors)
+    st_blocks: int = 2  # TimeSformer refinement blocks
     st_heads: int = 8
     st_ffn_dim: int = 512
-    flow_hidden: int = 64  # stage-1 flow heads
-    flow_channels: int = 3  # dx, dy, divergence
-    flow_upsample: int = 4  # 6x8 latent grid -> 24x32 flow grid
+    flow_decoder_channels: int = 64  # width of both LTX-style flow heads (upstream fixes 64)
+    flow_channels: int = 3  # dx, dy, divergence per finger
+    flow_pre_head: bool = True  # build aux_flow_pre (stage 1 only; stage 2/3 drop it)
 
     @property
     def flags(self) -> dict[str, Any]:
@@ -61,15 +68,16 @@ class CompressorConfig:
 
 @dataclass(frozen=True)
 class DiTConfig:
-    """Visuo-tactile world model: an LTX-Video transformer run over views."""
+    """Visuo-tactile world model: an LTX-Video transformer run over views (GE's multi-view layout)."""
 
-    path: str | None = None  # optional local LTX transformer dir / .safetensors to load by name
     num_layers: int = 28
     heads: int = 32
     head_dim: int = 64
     caption_channels: int = 4096
     text_tokens: int = 64
     num_tasks: int = 8
+    task_source: str = "learned"  # "learned": task_embed tokens per task id; "text": precomputed T5 embeddings
+    max_views: int | None = None  # rows of view_embed (upstream max_view); None -> the config's view count
     cross_view_every: int = 3  # blocks with index % 3 == 0 attend across all views jointly
     tactile_future_input: str = "noise"  # "noise": tactile futures are co-denoised; "observed": clean
 
@@ -80,25 +88,20 @@ class DiTConfig:
 
 @dataclass(frozen=True)
 class ActionConfig:
-    """Action expert: one block per DiT block, cross-attending that block's hidden states."""
+    """Action expert: one block per DiT block, cross-attending that block's hidden states (width heads x head_dim)."""
 
     heads: int = 16
     head_dim: int = 32
-    width: int | None = None  # residual-stream width; None -> heads * head_dim (the authors' layout)
     ffn_mult: int = 4
     kv_norm: bool = True  # per-modality parameter-free RMSNorm of the K/V sequence (paper Eq. 4)
     kv_norm_eps: float = 1e-6
     rope_theta: float = 10000.0
+    rope_base_len: int = 57  # upstream ActionRotaryPosEmbed: positions are arange(1 + 54) / 57
 
     @property
     def inner_dim(self) -> int:
-        """Attention width (heads x head_dim)."""
+        """Width of the action tokens (attention and residual stream)."""
         return self.heads * self.head_dim
-
-    @property
-    def model_dim(self) -> int:
-        """Residual-stream width of the action tokens."""
-        return self.width if self.width is not None else self.inner_dim
 
 
 @dataclass(frozen=True)
@@ -132,7 +135,7 @@ class ModelConfig:
     video_chunk_frames: int = 9
     num_visual_views: int = 3
     tactile_mode: str = "compressed"  # "compressed": 2 hand views; "uncompressed": 10 fingertip views
-    tactile_adapter: str = "per_finger"  # gray->RGB 1x1 conv: "per_finger" (one per finger slot) or "shared"
+    tactile_adapter: str = "shared"  # gray->RGB 1x1 conv: "shared" (authors: one conv) or "per_finger" (one per slot)
     vae: VAEConfig = field(default_factory=VAEConfig)
     compressor: CompressorConfig = field(default_factory=CompressorConfig)
     dit: DiTConfig = field(default_factory=DiTConfig)
@@ -192,6 +195,11 @@ class ModelConfig:
     @property
     def num_views(self) -> int:
         return self.num_visual_views + self.num_tactile_views
+
+    @property
+    def max_views(self) -> int:
+        """Rows of the view embedding: dit.max_views, or the number of views this config uses."""
+        return self.dit.max_views if self.dit.max_views is not None else self.num_views
 
     @property
     def action_chunk(self) -> int:
@@ -280,6 +288,10 @@ def validate_config(cfg: ModelConfig) -> None:
         raise ModelConfigError(f"tactile_mode={cfg.tactile_mode!r}; expected 'compressed' or 'uncompressed'")
     if cfg.tactile_adapter not in ("per_finger", "shared"):
         raise ModelConfigError(f"tactile_adapter={cfg.tactile_adapter!r}; expected 'per_finger' or 'shared'")
+    if cfg.dit.task_source not in ("learned", "text"):
+        raise ModelConfigError(f"dit.task_source={cfg.dit.task_source!r}; expected 'learned' or 'text'")
+    if cfg.dit.max_views is not None and cfg.dit.max_views < cfg.num_views:
+        raise ModelConfigError(f"dit.max_views={cfg.dit.max_views} < the {cfg.num_views} views this config uses")
     if cfg.dit.tactile_future_input not in ("noise", "observed"):
         raise ModelConfigError(
             f"dit.tactile_future_input={cfg.dit.tactile_future_input!r}; expected 'noise' or 'observed'"
@@ -292,21 +304,41 @@ def validate_config(cfg: ModelConfig) -> None:
         raise ModelConfigError(
             f"video_chunk_frames={cfg.video_chunk_frames} must be 1 + k*{cfg.temporal_compression} for the causal VAE"
         )
-    if cfg.latent_channels % cfg.compressor.heads or cfg.latent_channels % cfg.compressor.st_heads:
-        raise ModelConfigError("latent_channels must be divisible by compressor.heads and compressor.st_heads")
+    _validate_compressor(cfg)
     if len(cfg.vae.layers_per_block) != len(cfg.vae.block_out_channels) + 1:
         raise ModelConfigError("vae.layers_per_block needs one entry per block plus one for the mid block")
     if cfg.action.head_dim % 2:
         raise ModelConfigError("action.head_dim must be even (rotary positions)")
-    if cfg.action.model_dim < cfg.action_dim:
+    if cfg.action.inner_dim < cfg.action_dim:
         raise ModelConfigError(
-            f"action width {cfg.action.model_dim} < action_dim {cfg.action_dim}: the output projection could not "
-            "span the flow velocity (noise in the missing directions would never be removed)"
+            f"action.heads x action.head_dim = {cfg.action.inner_dim} < action_dim {cfg.action_dim}: the output "
+            "projection could not span the flow velocity (noise in the missing directions would never be removed)"
         )
     if cfg.inference.num_steps < 1:
         raise ModelConfigError("inference.num_steps must be >= 1")
     if cfg.num_visual_views < 1:
         raise ModelConfigError("num_visual_views must be >= 1")
+
+
+def _validate_compressor(cfg: ModelConfig) -> None:
+    """Compressor fields: sizes positive, heads dividing the latent width."""
+    c = cfg.compressor
+    for name in ("heads", "set_layers", "ffn_dim", "st_blocks", "st_heads", "st_ffn_dim", "flow_decoder_channels",
+                 "flow_channels"):
+        value = getattr(c, name)
+        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+            raise ModelConfigError(f"compressor.{name}={value!r}; expected an integer >= 1")
+    if c.pose_hidden is not None and (not isinstance(c.pose_hidden, int) or c.pose_hidden < 1):
+        raise ModelConfigError(f"compressor.pose_hidden={c.pose_hidden!r}; expected null or an integer >= 1")
+    if not 0.0 <= float(c.dropout) < 1.0:
+        raise ModelConfigError(f"compressor.dropout={c.dropout!r}; expected 0 <= dropout < 1")
+    if not isinstance(c.flow_pre_head, bool):
+        raise ModelConfigError(f"compressor.flow_pre_head={c.flow_pre_head!r}; expected true or false")
+    for name in ("heads", "st_heads"):
+        if cfg.latent_channels % getattr(c, name):
+            raise ModelConfigError(
+                f"compressor.{name}={getattr(c, name)} does not divide latent_channels={cfg.latent_channels}"
+            )
 
 
 def load_model_config(name_or_path: str | Path) -> ModelConfig:

@@ -27,7 +27,7 @@ class DexTacWAM(nn.Module):
         self.cfg = cfg
         self.vae, self.vae_source = build_vae(cfg)
         self.gray_to_rgb = GrayToRGB(cfg.fingers_per_hand, per_finger=cfg.tactile_adapter == "per_finger")
-        self.compressor = TactileCompressor(cfg)
+        self.compressor = TactileCompressor.from_config(cfg)
         self.world_model = VisuoTactileWorldModel(cfg)
         self.action_expert = ActionExpert(cfg)
 
@@ -43,7 +43,7 @@ class DexTacWAM(nn.Module):
 
     @property
     def vae_dtype(self) -> torch.dtype:
-        return self.gray_to_rgb.proj.weight.dtype
+        return self.gray_to_rgb.conv.weight.dtype
 
     def set_compute_dtype(self, dtype: torch.dtype, vae_dtype: torch.dtype | None = None) -> DexTacWAM:
         """Cast compressor, world model and action expert to dtype; the VAE (+ adapter) to vae_dtype."""
@@ -66,7 +66,7 @@ class DexTacWAM(nn.Module):
         hh, ww = self.cfg.image_hw
         frames_u8 = as_uint8_tensor("frames_u8", frames_u8, (-1, hh, ww, 3))
         x = _to_unit(frames_u8, self.device, self.vae_dtype).permute(0, 3, 1, 2)[:, :, None]
-        return encode_mode(self.vae, x)
+        return encode_mode(self.vae, x, normalize=True)
 
     @torch.no_grad()
     def encode_tactile_frames(self, fing_u8: torch.Tensor) -> torch.Tensor:
@@ -76,7 +76,7 @@ class DexTacWAM(nn.Module):
         fing_u8 = as_uint8_tensor("fing_u8", fing_u8, (-1, nf, hh, ww))
         n = fing_u8.shape[0]
         rgb = self.gray_to_rgb(_to_unit(fing_u8, self.device, self.vae_dtype)).reshape(n * nf, 3, hh, ww)
-        z = encode_mode(self.vae, rgb[:, :, None])
+        z = encode_mode(self.vae, rgb[:, :, None], normalize=False)
         return z.reshape(n, nf, *z.shape[1:])
 
     @torch.no_grad()
@@ -87,7 +87,7 @@ class DexTacWAM(nn.Module):
         fing_u8 = as_uint8_tensor("fing_u8", fing_u8, (nf, hh, ww))
         rgb = self.gray_to_rgb(_to_unit(fing_u8, self.device, self.vae_dtype)[None])[0]  # [5, 3, H, W]
         clip = rgb[:, :, None].expand(nf, 3, self.cfg.video_chunk_frames, hh, ww)
-        return encode_mode(self.vae, clip.contiguous())
+        return encode_mode(self.vae, clip.contiguous(), normalize=False)
 
     def tactile_latents(self, gray: torch.Tensor) -> torch.Tensor:
         """Differentiable stage-1 path: gray [N, 5, T, H, W] in [-1, 1] -> adapter -> frozen VAE.
@@ -99,7 +99,7 @@ class DexTacWAM(nn.Module):
         x = gray.to(self.device, self.vae_dtype).permute(0, 2, 1, 3, 4).reshape(n * t, nf, hh, ww)
         rgb = self.gray_to_rgb(x).view(n, t, nf, 3, hh, ww).permute(0, 2, 3, 1, 4, 5)
         rgb = rgb.reshape(n * nf, 3, t, hh, ww)
-        z = encode_mode(self.vae, rgb.contiguous())
+        z = encode_mode(self.vae, rgb.contiguous(), normalize=False)
         return z.reshape(n, nf, *z.shape[1:])
 
     @torch.no_grad()
@@ -123,15 +123,18 @@ class DexTacWAM(nn.Module):
             hp = torch.as_tensor(hand_pose)
             pose = as_float_tensor("hand_pose", hp, (t, p) if hp.dim() == 2 else (p,))
             pose = pose.to(self.device, self.dtype)[None]
-        out = self.compressor(z.to(self.device, self.dtype)[None], hand, pose)
+        out = self.compressor(z.to(self.device, self.dtype)[None], pose)
         return out[0].to(z.dtype)
 
     # ---- world-model inputs -------------------------------------------------------------------------
     def task_tokens(self, task: int | torch.Tensor | list, batch: int = 1) -> torch.Tensor:
-        """Task id(s) -> learned embedding, or a precomputed text embedding -> [B, L_txt, C_cap]."""
+        """Task id(s) -> learned tokens (dit.task_source "learned"), or a precomputed text embedding
+        [L_txt, C_cap] / [B, L_txt, C_cap] -> [B, L_txt, C_cap]."""
         if isinstance(task, torch.Tensor) and task.is_floating_point():
             t = task.to(self.device, self.dtype)
             return t[None].expand(batch, *t.shape) if t.dim() == 2 else t
+        if self.world_model.task_embed is None:
+            raise ObservationError("task: this config takes text embeddings (dit.task_source 'text'), got a task id")
         idx = torch.as_tensor(task, device=self.device).long().reshape(-1)
         if idx.numel() == 1:
             idx = idx.expand(batch)

@@ -52,7 +52,7 @@ class Observation:
 
     visual: Any  # [V_v, C, T_mem, h, w] float; the last memory slot is the current frame
     tactile: Any  # [V_t, C, T_lat, h, w] float; V_t = 2 hands (or 10 fingertips when uncompressed)
-    state: Any  # [state_dim] float, normalised to [-1, 1]
+    state: Any  # [action_dim] state token in the action layout (core.preprocess.state_token_row), normalised
     task: Any = 0  # int task id, or a precomputed text embedding [L_txt, caption_channels]
 
     def validated(self, cfg: ModelConfig) -> Observation:
@@ -61,7 +61,7 @@ class Observation:
         h, w = cfg.latent_hw
         visual = as_float_tensor("visual", self.visual, (cfg.num_visual_views, c, cfg.memory_frames, h, w))
         tactile = as_float_tensor("tactile", self.tactile, (cfg.num_tactile_views, c, cfg.t_lat, h, w))
-        state = as_float_tensor("state", self.state, (cfg.state_dim,))
+        state = as_float_tensor("state", self.state, (cfg.action_dim,))
         task = self.task
         if isinstance(task, (bool, np.bool_)):
             raise ObservationError("task: got a bool; expected an int task id or a text embedding tensor")

@@ -11,7 +11,7 @@ from safetensors.torch import load_file
 from torch import nn
 
 from dextacwam_ros.model.config import ModelConfig
-from dextacwam_ros.model.errors import CheckpointError, ModelConfigError
+from dextacwam_ros.model.errors import CheckpointError, ModelConfigError, ObservationError
 
 log = logging.getLogger(__name__)
 
@@ -71,39 +71,49 @@ def build_vae(cfg: ModelConfig) -> tuple[AutoencoderKLLTXVideo, str]:
     return vae, source
 
 
-def encode_mode(vae: AutoencoderKLLTXVideo, video: torch.Tensor) -> torch.Tensor:
-    """[N, 3, T, H, W] in [-1, 1] -> normalised latent distribution mode [N, C, 1 + (T-1)//8, h, w]."""
+def encode_mode(vae: AutoencoderKLLTXVideo, video: torch.Tensor, normalize: bool) -> torch.Tensor:
+    """[N, 3, T, H, W] in [-1, 1] -> latent distribution mode [N, C, 1 + (T-1)//8, h, w].
+
+    normalize=True applies the LTX pipeline's (z - latents_mean) * scaling_factor / latents_std (camera
+    views); the authors feed tactile latents raw (normalize=False), as their stage-1 encoder does.
+    """
     moments = vae.encoder(video)  # [N, 2C, T', h, w]: mean | logvar (diffusers DiagonalGaussianDistribution)
     c = vae.config.latent_channels
     mean = moments[:, :c]
-    # Same latent normalisation the LTX pipeline applies before the transformer.
+    if not normalize:
+        return mean
     lm = vae.latents_mean.view(1, -1, 1, 1, 1).to(mean)
     ls = vae.latents_std.view(1, -1, 1, 1, 1).to(mean)
     return (mean - lm) * vae.config.scaling_factor / ls
 
 
 class GrayToRGB(nn.Module):
-    """1x1 conv gray -> pseudo-RGB per finger, initialised to an exact 3x channel repeat (paper Eq. 1).
+    """1x1 conv gray -> pseudo-RGB, initialised to weight 1 / bias 0: an exact 3x channel repeat (paper Eq. 1).
 
-    per_finger: one adapter per finger slot of a hand (grouped conv); otherwise one shared adapter.
+    shared (default; the authors' `gray_to_rgb.conv`): one Conv2d(1, 3, 1) for every finger slot,
+        conv.weight [3, 1, 1, 1], conv.bias [3].
+    per_finger: one adapter per finger slot of a hand, a grouped Conv2d(F, 3F, 1, groups=F),
+        conv.weight [3F, 1, 1, 1], conv.bias [3F] (rows 3f..3f+2 belong to finger f).
     """
 
-    def __init__(self, n_fingers: int, per_finger: bool = True) -> None:
+    def __init__(self, n_fingers: int, per_finger: bool = False) -> None:
         super().__init__()
         self.n_fingers = n_fingers
         self.per_finger = per_finger
         n = n_fingers if per_finger else 1
-        self.proj = nn.Conv2d(n, 3 * n, kernel_size=1, groups=n, bias=True)
+        self.conv = nn.Conv2d(n, 3 * n, kernel_size=1, groups=n, bias=True)
         self.reset_to_replicate()
 
     def reset_to_replicate(self) -> None:
         with torch.no_grad():
-            self.proj.weight.fill_(1.0)
-            self.proj.bias.zero_()
+            self.conv.weight.fill_(1.0)
+            self.conv.bias.zero_()
 
     def forward(self, gray: torch.Tensor) -> torch.Tensor:
-        """[N, F, H, W] gray (F = fingers of one hand, in layout order) -> [N, F, 3, H, W]."""
+        """[N, F, H, W] gray (F = fingers of one hand, in layout order) -> [N, F, 3, H, W]; per frame."""
         n, f, h, w = gray.shape
         if self.per_finger:
-            return self.proj(gray).view(n, f, 3, h, w)
-        return self.proj(gray.reshape(n * f, 1, h, w)).view(n, f, 3, h, w)
+            if f != self.n_fingers:
+                raise ObservationError(f"gray: {f} finger slots; expected {self.n_fingers} (GrayToRGB per_finger)")
+            return self.conv(gray).view(n, f, 3, h, w)
+        return self.conv(gray.reshape(n * f, 1, h, w)).view(n, f, 3, h, w)

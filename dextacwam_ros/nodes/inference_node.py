@@ -31,7 +31,7 @@ from dextacwam_ros.core.norm_table import load_norm_table
 from dextacwam_ros.core.observation import (
     ObservationIncomplete, check_fresh, match_within, newest_pair, require_finite)
 from dextacwam_ros.core.pose_history import PoseHistory
-from dextacwam_ros.core.preprocess import state_vector
+from dextacwam_ros.core.preprocess import state_token_row, state_vector
 from dextacwam_ros.core.scheduler import InferenceScheduler, SchedulerParams
 from dextacwam_ros.core.sync import StampBuffer
 from dextacwam_ros.layout import params_dir
@@ -137,7 +137,7 @@ class InferenceNode(StackNode):
             mem = z.repeat(1, 1, 4, 1, 1)
             c, t_lat, (lh, lw) = self.cfg.latent_channels, self.cfg.t_lat, self.cfg.latent_hw
             tac = torch.zeros(len(self.layout.hands), c, t_lat, lh, lw)
-            obs = Observation(visual=mem, tactile=tac, state=torch.zeros(self.layout.state.width), task=int(self.task_id))
+            obs = Observation(visual=mem, tactile=tac, state=torch.zeros(self.layout.action.width), task=int(self.task_id))
             self.predictor.predict(obs)
             self.scheduler.record_latency((time.perf_counter() - t0) * 1e3)  # seeds the estimate
         self.latency.record("warmup_chunk_ms", (time.perf_counter() - t0) * 1e3)
@@ -330,7 +330,7 @@ class InferenceNode(StackNode):
         t_start = time.perf_counter()
         groups = {g: q[sl] for g, sl in self._joint_groups().items()}
         s_raw = state_vector(groups, T[lay.hands[0]], T[lay.hands[1]], lay)
-        s = self.stats.normalize_state(s_raw)
+        s = self.stats.normalize_action(state_token_row(s_raw, lay))  # the action expert's state token
         with torch.inference_mode():
             z_now = self.model.encode_visual(torch.from_numpy(np.stack(frames)))  # [V, C, 1, h, w]
             mem = self.memory.update(t_obs, z_now)
