@@ -211,5 +211,7 @@ def test_checkpoint_saved_by_project_is_not_mistaken_for_upstream(tmp_path: Path
     """The project's own checkpoint is not a DiT step dir: the converter says what it expected."""
     p = tmp_path / "ckpt.safetensors"
     save_checkpoint(p, build_model(load_model_config("micro")))
-    with pytest.raises(ConvertError, match="expected a step directory"):
+    with pytest.raises(ConvertError, match=r"ckpt.safetensors: unrecognised state dict"):
         convert("micro", dit=p)
+    with pytest.raises(ConvertError, match="expected a step directory"):
+        convert("micro", dit=tmp_path / "nowhere")

@@ -5,7 +5,7 @@
     dextacwam-convert-checkpoint --check-keys shared_keys.json [--config paper]
 
 Sources (any combination; each fills the sub-modules its table covers):
-  --dit     GE-base / GE-Act / DexTacWAM stage-2/3 step dir (diffusion_pytorch_model.safetensors + config.json
+  --dit     GE-base .safetensors, or a GE-Act / DexTacWAM stage-2/3 step dir (diffusion_pytorch_model.safetensors + config.json
             [+ projector.pt, read weights-only and ignored: never called when disable_projector is set])
   --stage1  DexTacWAM stage-1 model.pt (weights-only): LTX VAE + gray->RGB + compressor + flow heads
   --vae     a diffusers LTX-Video VAE directory
@@ -117,7 +117,10 @@ def convert(
     if dit is not None:
         step = read_dit_step(dit)
         check_dit_config(dit, step.config, cfg)
-        kind = keymaps.detect_kind(step.weights.keys())
+        try:
+            kind = keymaps.detect_kind(step.weights.keys())
+        except ValueError as exc:
+            raise ConvertError(f"{dit}: {exc}") from None
         sources.append((str(dit), step.weights, kind))
         if step.projector is not None:
             report.append(f"{dit}/projector.pt: {len(step.projector)} keys ignored ({keymaps.PROJECTOR_IGNORED_REASON})")
@@ -181,6 +184,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ignore", action="append", default=[], help="fnmatch pattern of upstream keys to ignore")
     ap.add_argument("--std-floor", type=float, default=1e-6)
     ap.add_argument("--allow-constant-dims", action="store_true")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the init of parts no source fills (--init)")
     ap.add_argument("--out", type=Path)
     args = ap.parse_args(argv)
     config = args.config or DEFAULT_CONFIG
@@ -193,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
             ap.error("--out is required (or --check-keys)")
         model, norm, report = convert(
             config, args.dit, args.stage1, args.vae, args.stats, tuple(args.init), args.init_mismatched,
-            tuple(args.ignore), args.std_floor, args.allow_constant_dims,
+            tuple(args.ignore), args.std_floor, args.allow_constant_dims, args.seed,
         )
         for line in report:
             print(line)

@@ -88,9 +88,12 @@ class DiTStep:
 
 
 def read_dit_step(path: Path) -> DiTStep:
-    """`step_N/` with diffusion_pytorch_model.safetensors (single or sharded), config.json, optional projector.pt."""
+    """`step_N/` with diffusion_pytorch_model.safetensors (single or sharded), config.json, optional projector.pt;
+    or a bare DiT .safetensors file (GE-base is published as one, `GE_base_fast_v0.1.safetensors`: no config.json)."""
+    if path.is_file() and path.suffix == ".safetensors":
+        return DiTStep(path=path, weights=read_safetensors(path), config={}, projector=None)
     if not path.is_dir():
-        raise ConvertError(f"{path}: expected a step directory with {DIT_WEIGHTS} and config.json")
+        raise ConvertError(f"{path}: expected a step directory with {DIT_WEIGHTS} and config.json, or a DiT .safetensors")
     cfg_path = path / "config.json"
     if not cfg_path.is_file():
         raise ConvertError(f"{path}: no config.json")

@@ -1,7 +1,7 @@
 """Visuo-tactile world model: the LTX-Video DiT run over V = visual + tactile latent views (paper §3.3).
 
 The module tree and its forward follow Genie Envisioner's multi-view LTX transformer, which the
-DexTacWAM authors patch (see docs/model.md, "Upstream architecture"): parameter names are the
+DexTacWAM authors patch (docs/model.md, "Where the paper is silent: the authors' choices"): parameter names are the
 upstream state-dict keys, the view embedding drives the adaLN branch (`view_ada`) and the final
 modulation, blocks with index % 3 == 0 attend across all views jointly, and tactile views go
 through exactly the same path as camera views. The blocks themselves are diffusers' LTX blocks.
