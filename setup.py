@@ -23,6 +23,7 @@ setup(
         (f"share/{PACKAGE}/params", glob("params/*.yaml") + glob("params/*.xml")),
         (f"share/{PACKAGE}/launch", glob("launch/*.py")),
         (f"share/{PACKAGE}/bags/demo", glob("bags/demo/*")),
+        (f"share/{PACKAGE}/models", glob("models/*.safetensors") + glob("models/*.json")),
     ],
     install_requires=["setuptools"],
     zip_safe=False,

@@ -235,7 +235,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--record", type=Path, help="write the executed commands and chunks to this rosbag2 (MCAP) directory")
     ap.add_argument("--report", type=Path, help="write the latency report (JSON) here")
     ap.add_argument("--log-dir", type=Path, default=Path("out/logs"), help="per-node log files")
-    ap.add_argument("--checkpoint", default="", help="model checkpoint (safetensors); default: seeded model from config")
+    ap.add_argument("--checkpoint", default="", help="model checkpoint (safetensors); default: the shipped model "
+                    "(params/stack.yaml); 'none': the seeded, untrained model from the config")
     ap.add_argument("--model-config", default="", help="model config name or YAML (default from the params file)")
     ap.add_argument("--synchronous", action="store_true",
                     help="baseline: infer, then play the whole chunk (the authors' client), for comparison")

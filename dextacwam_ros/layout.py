@@ -26,6 +26,36 @@ def params_dir() -> Path:
         return Path(sys.prefix) / "share" / "dextacwam_ros" / "params"
 
 
+def resolve_package_file(path: str | Path) -> Path:
+    """A path as given if it exists, else relative to the package root (source tree) or its share/ copy.
+
+    Lets params files name shipped files (e.g. `models/dextacwam_tiny_head.safetensors`) independent of the
+    working directory; an absolute or existing path is returned unchanged.
+    """
+    p = Path(path).expanduser()
+    if p.is_absolute() or p.exists():
+        return p
+    for root in (PARAMS_DIR.parent, params_dir().parent):
+        if (root / p).exists():
+            return root / p
+    return p
+
+
+def layout_facts(lay: Layout) -> dict[str, Any]:
+    """The layout facts model tensors and training data depend on (topics and frame names left out)."""
+    return {
+        "rate_hz": lay.rate_hz,
+        "chunk_len": lay.chunk_len,
+        "image_hw": list(lay.image_hw),
+        "cameras": list(lay.cameras),
+        "hands": list(lay.hands),
+        "fingers": list(lay.fingers),
+        "joints": {k: list(v) for k, v in sorted(lay.joints.items())},
+        "action_layout": [list(b) for b in lay.action.blocks],
+        "state_layout": [list(b) for b in lay.state.blocks],
+    }
+
+
 class LayoutError(ValueError):
     """The layout file is inconsistent or a name is unknown."""
 

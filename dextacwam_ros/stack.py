@@ -76,8 +76,13 @@ def console_scripts() -> list[str]:
     entries = [f"{s.name} = {s.module}:main" for s in NODES]
     entries += [f"{name} = {target}" for name, target in TOOLS.items()]
     entries += ["dextacwam-stack = dextacwam_ros.bringup:main", "dextacwam-make-bag = dextacwam_ros.recorder.cli:main"]
-    entries += ["dextacwam-convert-checkpoint = dextacwam_ros.convert.cli:main"]
-    entries += ["dextacwam-dataset = dextacwam_ros.dataset.__main__:main"]
+    entries += [
+        "dextacwam-convert-checkpoint = dextacwam_ros.convert.cli:main",
+        "dextacwam-dataset = dextacwam_ros.dataset.__main__:main",
+        "dextacwam-train = dextacwam_ros.train.cli:main",
+        "dextacwam-train-recipe = dextacwam_ros.train.recipe:main",
+        "dextacwam-eval = dextacwam_ros.eval.cli:main",
+    ]
     return entries
 
 

@@ -26,7 +26,7 @@ tactile_node:
 compressor_node:
   ros__parameters:
     model_config: tiny_head
-    checkpoint: ""
+    checkpoint: models/dextacwam_tiny_head.safetensors   # the shipped model (docs/training.md); "none": seeded, untrained
     mode: on_request
     max_age_s: 0.3
     request_wait_s: 0.3           # a request waits this long for a fresh capture (ingestion catching up after a chunk)
@@ -35,9 +35,10 @@ inference_node:
   ros__parameters:
     model_config: tiny_head
     cameras: [head]
-    checkpoint: ""
+    checkpoint: models/dextacwam_tiny_head.safetensors   # the shipped model (docs/training.md); "none": seeded, untrained
     seed: 42
     num_steps: 5                  # CPU demo: 5 action steps (paper: 10) so two chunk latencies fit in one 1.8 s chunk on 2 cores; the world-model pass is once per chunk either way
+    noise_scale: 0.0              # deterministic chunks from the prior mean: the shipped CPU model, sampled at noise 1, leaves per-step noise the executor clamps (docs/benchmarks.md, "Demo"); 1.0 samples the flow as the paper
     action_clip: 1.5              # normalised actions beyond +-1.5 (outside the data range) are clipped, counted
     mode: async
     sync_tol_s: 0.034

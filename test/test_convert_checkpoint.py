@@ -215,3 +215,28 @@ def test_checkpoint_saved_by_project_is_not_mistaken_for_upstream(tmp_path: Path
         convert("micro", dit=p)
     with pytest.raises(ConvertError, match="expected a step directory"):
         convert("micro", dit=tmp_path / "nowhere")
+
+
+def test_text_task_configs_run_from_a_precomputed_embedding_file(tmp_path: Path) -> None:
+    """Configs with dit.task_source 'text' (the paper's) take the inference node's task_embedding file."""
+    from dextacwam_ros.nodes.inference_node import load_task
+
+    cfg = load_model_config("micro").replace(dit={"task_source": "text"})
+    model = build_model(cfg)
+    assert model.world_model.task_embed is None
+    emb = torch.randn(3, cfg.dit.caption_channels)
+    save_file({"text": emb}, str(tmp_path / "task.safetensors"))
+    task = load_task(str(tmp_path / "task.safetensors"), 0)
+    assert torch.equal(task, emb)
+    h, w = cfg.latent_hw
+    obs = Observation(visual=torch.zeros(cfg.num_visual_views, cfg.latent_channels, cfg.memory_frames, h, w),
+                      tactile=torch.zeros(cfg.num_tactile_views, cfg.latent_channels, cfg.t_lat, h, w),
+                      state=torch.zeros(cfg.action_dim), task=task)
+    assert np.isfinite(ChunkPredictor(model, num_steps=2).predict(obs).actions).all()
+    from dextacwam_ros.model import ObservationError
+
+    with pytest.raises(ObservationError, match="takes text embeddings"):
+        ChunkPredictor(model, num_steps=2).predict(Observation(obs.visual, obs.tactile, obs.state, task=0))
+    save_file({"other": emb}, str(tmp_path / "bad.safetensors"))
+    with pytest.raises(ValueError, match="no tensor 'text'"):
+        load_task(str(tmp_path / "bad.safetensors"), 0)

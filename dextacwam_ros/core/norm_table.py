@@ -64,3 +64,14 @@ def load_norm_table(path: str | Path, layout: Layout) -> NormArrays:
     if float(hp["std"]) <= 0:
         raise NormTableError("hand_pose.std must be > 0")
     return NormArrays(sq01, sq99, aq01, aq99, float(hp["mean"]), float(hp["std"]))
+
+
+def hand_pose_scale(layout: Layout | None = None) -> tuple[float, float]:
+    """The compressor's scalar hand-pose z-score (mean, std) from params/norm_stats_default.yaml.
+
+    The compressor node, the training windows and the evaluation all read it here, so they agree.
+    """
+    from dextacwam_ros.layout import load_layout, params_dir
+
+    t = load_norm_table(params_dir() / "norm_stats_default.yaml", layout or load_layout())
+    return float(t.hand_pose_mean), float(t.hand_pose_std)

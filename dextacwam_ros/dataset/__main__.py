@@ -85,6 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="comma-separated validation bags (path or name); overrides --val-fraction",
     )
+    b.add_argument("--eval-only", action="store_true", help="every bag in the validation split (a held-out set)")
     b.add_argument("--memory-frames", type=int, default=d.window.memory_frames)
     b.add_argument("--video-chunk-frames", type=int, default=d.window.video_chunk_frames)
     b.add_argument(
@@ -148,6 +149,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             val_fraction=args.val_fraction,
             seed=args.seed,
             val_bags=args.val_bags,
+            eval_only=args.eval_only,
             stats_max_rows=args.stats_max_rows,
             window=WindowSpec(args.memory_frames, args.video_chunk_frames, lay.chunk_len),
         )

@@ -217,13 +217,14 @@ def build_dataset(
                 episodes.append(r.provenance)
         if not episodes:
             raise BuildConfigError(f"no episode could be built from {len(paths)} bag(s); see the errors above")
-        split = split_bags(built_bags, p.seed, p.val_fraction, p.val_bags)
+        split = split_bags(built_bags, p.seed, p.val_fraction, p.val_bags, p.eval_only)
         val_set = set(split["val_bags_resolved"])
         for e in episodes:
             e["split"] = "val" if e["bag"]["path"] in val_set else "train"
         split["train"] = [e["id"] for e in episodes if e["split"] == "train"]
         split["val"] = [e["id"] for e in episodes if e["split"] == "val"]
-        stats = compute_stats(partial, [e for e in episodes if e["split"] == "train"], lay, p, progress)
+        stats_eps = [e for e in episodes if e["split"] == "train"] or episodes  # eval_only: its own episodes
+        stats = compute_stats(partial, stats_eps, lay, p, progress)
         manifest = {
             "schema": SCHEMA_NAME,
             "schema_version": SCHEMA_VERSION,

@@ -113,6 +113,7 @@ class BuildParams:
     val_fraction: float = 0.1
     seed: int = 0
     val_bags: tuple[str, ...] | None = None
+    eval_only: bool = False  # every bag in the validation split (a held-out evaluation set)
     stats_max_rows: int = 300_000
     window: WindowSpec = field(default_factory=WindowSpec)
 

@@ -18,15 +18,19 @@ def bag_matches(bag: str, name: str) -> bool:
 
 
 def split_bags(
-    bags: list[str], seed: int, val_fraction: float, val_bags: tuple[str, ...] | None = None
+    bags: list[str], seed: int, val_fraction: float, val_bags: tuple[str, ...] | None = None, eval_only: bool = False
 ) -> dict[str, Any]:
     """Deterministic split of bag paths into train / val.
 
     Explicit: val_bags names the validation bags (each must match a bag). Else: the bags sorted by path are
     permuted with numpy's default_rng(seed); the first round(val_fraction * n) are validation (at least one when
-    val_fraction > 0 and there are two or more bags; at least one bag always stays in train).
+    val_fraction > 0 and there are two or more bags; at least one bag always stays in train). eval_only: every
+    bag is validation (a held-out evaluation set; its stats are then over its own episodes).
     """
     bags = sorted(bags)
+    if eval_only:
+        return {"rule": "eval_only", "seed": int(seed), "val_fraction": 1.0, "val_bags": None,
+                "train_bags": [], "val_bags_resolved": list(bags)}
     if val_bags is not None:
         unknown = [v for v in val_bags if not any(bag_matches(b, v) for b in bags)]
         if unknown:

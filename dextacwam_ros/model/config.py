@@ -122,6 +122,7 @@ class InferenceConfig:
     num_steps: int = 10
     sigma_shift: float = 1.0
     seed: int = 42
+    noise_scale: float = 1.0  # scale of the initial action noise (1: the flow's prior; 0: deterministic from 0)
 
 
 @dataclass(frozen=True)
@@ -314,6 +315,8 @@ def validate_config(cfg: ModelConfig) -> None:
             f"action.heads x action.head_dim = {cfg.action.inner_dim} < action_dim {cfg.action_dim}: the output "
             "projection could not span the flow velocity (noise in the missing directions would never be removed)"
         )
+    if not 0.0 <= cfg.inference.noise_scale <= 1.0:
+        raise ModelConfigError(f"inference.noise_scale={cfg.inference.noise_scale!r}; expected 0 .. 1")
     if cfg.inference.num_steps < 1:
         raise ModelConfigError("inference.num_steps must be >= 1")
     if cfg.num_visual_views < 1:

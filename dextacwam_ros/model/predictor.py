@@ -34,14 +34,24 @@ class ChunkPredictor:
     """predict(obs): DiT once at the first denoising step, then num_steps action steps on the cache alone."""
 
     def __init__(
-        self, model: DexTacWAM, num_steps: int | None = None, seed: int | None = None, sigma_shift: float | None = None
+        self,
+        model: DexTacWAM,
+        num_steps: int | None = None,
+        seed: int | None = None,
+        sigma_shift: float | None = None,
+        noise_scale: float | None = None,
     ) -> None:
+        """noise_scale multiplies the initial action noise: 1 samples the learned flow (paper); below 1 is a
+        lower sampling temperature, 0 integrates the ODE from the prior's mean (a deterministic chunk)."""
         inf = model.cfg.inference
         self.model = model
         self.cfg = model.cfg
         self.num_steps = int(num_steps if num_steps is not None else inf.num_steps)
         self.seed = int(seed if seed is not None else inf.seed)
         self.sigmas = flow_sigmas(self.num_steps, float(sigma_shift if sigma_shift is not None else inf.sigma_shift))
+        self.noise_scale = float(noise_scale if noise_scale is not None else inf.noise_scale)
+        if not 0.0 <= self.noise_scale <= 1.0:
+            raise ValueError(f"noise_scale={self.noise_scale!r}; expected 0 .. 1")
 
     def _sync(self) -> None:
         if self.model.device.type == "cuda":
@@ -57,7 +67,7 @@ class ChunkPredictor:
         h, w = cfg.latent_hw
         gen = torch.Generator(device="cpu").manual_seed(seed)  # CPU noise: same chunk on every device
         fut = torch.randn(1, cfg.num_views, cfg.latent_channels, cfg.t_future, h, w, generator=gen)
-        act = torch.randn(1, cfg.action_chunk, cfg.action_dim, generator=gen)
+        act = torch.randn(1, cfg.action_chunk, cfg.action_dim, generator=gen) * self.noise_scale
         clean = m.observation_latents(o.visual.to(dev, dt)[None], o.tactile.to(dev, dt)[None])
         # The action sample x is integrated in float32 whatever the compute dtype.
         return clean, fut.to(dev, dt), act.to(dev), o.state.to(dev, dt)[None], m.task_tokens(o.task)

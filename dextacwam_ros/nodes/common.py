@@ -15,7 +15,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 import msg_adapters as ma
 from dextacwam_ros.core.timing import LatencyMonitor
-from dextacwam_ros.layout import Layout, load_layout
+from dextacwam_ros.layout import Layout, load_layout, resolve_package_file
 
 # Sensor streams: reliable keep-last, over the shared-memory profile in params/fastdds.xml
 # (BEST_EFFORT over the default UDP transport lost most large messages: REFERENCE.md D).
@@ -113,7 +113,8 @@ class StackNode(Node):
         """The parameters that say which model a node runs (the same in every model node)."""
         p = self.declare
         self.model_config = p("model_config", "tiny", "model config name (params/model_<name>.yaml) or YAML path")
-        self.checkpoint = p("checkpoint", "", "safetensors checkpoint; empty: build the seeded model from config")
+        self.checkpoint = p("checkpoint", "", "safetensors checkpoint (relative: to the package's share dir if not "
+                            "found); empty or 'none': build the seeded, untrained model from model_config")
         self.model_seed = p("model_seed", 0, "seed for building the model from config (no checkpoint)")
         self.device_name = str(p("device", "cpu", "torch device (cpu, cuda)"))
         self.dtype_name = p("dtype", "auto", "model compute dtype: auto (bf16 where the CPU/GPU has it), float32, bfloat16")
@@ -130,9 +131,10 @@ class StackNode(Node):
         if threads > 0:
             torch.set_num_threads(threads)
         stats = None
-        if self.checkpoint:
-            model, stats, info = load_checkpoint(self.checkpoint, strict=True)
-            source = f"checkpoint {self.checkpoint} ({info})"
+        if self.checkpoint and self.checkpoint.lower() != "none":
+            path = resolve_package_file(self.checkpoint)
+            model, stats, info = load_checkpoint(path, strict=True)
+            source = f"checkpoint {self.checkpoint} ({path}; config {info.config_name}, {info.n_tensors} tensors)"
         else:
             model = build_model(load_model_config(self.model_config), seed=int(self.model_seed))
             source = (f"seeded model from config '{self.model_config}' (seed {self.model_seed}, "

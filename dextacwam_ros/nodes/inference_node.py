@@ -34,7 +34,7 @@ from dextacwam_ros.core.pose_history import PoseHistory
 from dextacwam_ros.core.preprocess import state_token_row, state_vector
 from dextacwam_ros.core.scheduler import InferenceScheduler, SchedulerParams
 from dextacwam_ros.core.sync import StampBuffer
-from dextacwam_ros.layout import params_dir
+from dextacwam_ros.layout import params_dir, resolve_package_file
 from dextacwam_ros.nodes.common import CHUNK_QOS, SENSOR_QOS, STATE_QOS, StackNode, stamp_ns
 from dextacwam_ros.nodes.runner import run_node
 
@@ -46,9 +46,12 @@ class InferenceNode(StackNode):
         p = self.declare
         self.seed = p("seed", 42, "noise seed of the chunk predictor (fixed: same input -> same chunk)")
         self.num_steps = p("num_steps", 10, "action denoising steps (Euler flow matching)")
+        self.noise_scale = p("noise_scale", 1.0, "initial action noise scale: 1 samples the flow, 0 a deterministic chunk")
         self.declare_model_params()
         self.cameras = list(p("cameras", list(lay.cameras), "camera views the model uses, in model order"))
         self.task_id = p("task_id", 0, "task index for the task embedding")
+        self.task_embedding = p("task_embedding", "", "safetensors file with a precomputed text embedding 'text' "
+                                "[L, caption_channels] (configs with dit.task_source: text, e.g. paper); overrides task_id")
         self.mode = p("mode", "async", "'async' (start early, from measured latency) or 'synchronous' (infer, then play the whole chunk: the authors' client)")
         self.sync_tol_s = p("sync_tol_s", 0.034, "max |camera - tactile| stamp difference (one tactile frame period)")
         self.max_obs_age_s = p("max_obs_age_s", 0.8, "observations older than this are refused (STALE)")
@@ -111,7 +114,8 @@ class InferenceNode(StackNode):
 
         self.model, stats, source = self.load_model()
         self.cfg = self.model.cfg
-        self.predictor = ChunkPredictor(self.model, num_steps=int(self.num_steps), seed=int(self.seed))
+        self.predictor = ChunkPredictor(self.model, num_steps=int(self.num_steps), seed=int(self.seed),
+                                        noise_scale=float(self.noise_scale))
         if stats is not None:
             self.stats = stats
             stats_src = "checkpoint"
@@ -119,6 +123,7 @@ class InferenceNode(StackNode):
             t = load_norm_table(self.norm_stats or params_dir() / "norm_stats_default.yaml", self.layout)
             self.stats = NormStats(t.state_q01, t.state_q99, t.action_q01, t.action_q99)
             stats_src = str(self.norm_stats or "norm_stats_default.yaml")
+        self.task = load_task(self.task_embedding, int(self.task_id))
         self.source = f"{source}; normalisation stats from {stats_src}"
         self.get_logger().info(f"model: {self.source}")
 
@@ -137,7 +142,7 @@ class InferenceNode(StackNode):
             mem = z.repeat(1, 1, 4, 1, 1)
             c, t_lat, (lh, lw) = self.cfg.latent_channels, self.cfg.t_lat, self.cfg.latent_hw
             tac = torch.zeros(len(self.layout.hands), c, t_lat, lh, lw)
-            obs = Observation(visual=mem, tactile=tac, state=torch.zeros(self.layout.action.width), task=int(self.task_id))
+            obs = Observation(visual=mem, tactile=tac, state=torch.zeros(self.layout.action.width), task=self.task)
             self.predictor.predict(obs)
             self.scheduler.record_latency((time.perf_counter() - t0) * 1e3)  # seeds the estimate
         self.latency.record("warmup_chunk_ms", (time.perf_counter() - t0) * 1e3)
@@ -337,7 +342,7 @@ class InferenceNode(StackNode):
             visual = torch.cat(list(mem), dim=2)
             tactile = torch.from_numpy(np.stack(latents)).float()
             t_enc = time.perf_counter()
-            obs = Observation(visual=visual, tactile=tactile, state=torch.from_numpy(s).float(), task=int(self.task_id))
+            obs = Observation(visual=visual, tactile=tactile, state=torch.from_numpy(s).float(), task=self.task)
             res = self.predictor.predict(obs)
         compute_ms = (time.perf_counter() - t_start) * 1e3
         a = res.actions
@@ -404,6 +409,21 @@ class InferenceNode(StackNode):
         self._stop.set()
         self._wake.set()
         self._worker.join(timeout=1.0)  # runner leaves anyway if it is inside a long model call
+
+
+def load_task(path: str, task_id: int) -> Any:
+    """The task conditioning: a task id, or the precomputed text embedding in a safetensors file (key 'text')."""
+    if not path:
+        return task_id
+    from safetensors.torch import load_file
+
+    from dextacwam_ros.model.checkpoint import refuse_non_safetensors
+
+    refuse_non_safetensors(resolve_package_file(path))
+    t = load_file(str(resolve_package_file(path)))
+    if "text" not in t:
+        raise ValueError(f"task_embedding {path}: no tensor 'text' (have {sorted(t)})")
+    return t["text"].float()
 
 
 def main(args: list[str] | None = None) -> int:

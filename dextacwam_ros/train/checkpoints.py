@@ -35,6 +35,7 @@ from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 from torch import nn
 
+from dextacwam_ros.layout import layout_facts
 from dextacwam_ros.model.checkpoint import FORMAT as MODEL_FORMAT
 from dextacwam_ros.model.checkpoint import MODEL_PREFIX, config_differences, refuse_non_safetensors, save_checkpoint
 from dextacwam_ros.model.config import ModelConfig, config_from_dict
@@ -133,18 +134,7 @@ def latest_checkpoint(run_dir: str | Path, stage: int) -> Path | None:
 # ---- layout fingerprint -----------------------------------------------------------------------------------
 def layout_fingerprint(cfg: ModelConfig) -> dict[str, Any]:
     """The layout facts a checkpoint's tensors and data depend on (topics and frame names left out)."""
-    lay = cfg.lay
-    return {
-        "rate_hz": lay.rate_hz,
-        "chunk_len": lay.chunk_len,
-        "image_hw": list(lay.image_hw),
-        "cameras": list(lay.cameras),
-        "hands": list(lay.hands),
-        "fingers": list(lay.fingers),
-        "joints": {k: list(v) for k, v in sorted(lay.joints.items())},
-        "action_layout": [list(b) for b in lay.action.blocks],
-        "state_layout": [list(b) for b in lay.state.blocks],
-    }
+    return layout_facts(cfg.lay)
 
 
 def layout_hash(fingerprint: dict[str, Any]) -> str:

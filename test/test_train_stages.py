@@ -1,0 +1,127 @@
+"""The paper's stages on real (tiny) recorder bags: the recipe end to end on the micro config, and learning.
+
+The learning test draws fresh noise and sigma every step and checks the held-out action loss (validation
+windows, fixed evaluation noise) falls below the untrained model's by a stated margin; no fixed batch is
+memorised.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from dextacwam_ros.dataset import DatasetStore
+from dextacwam_ros.model import build_model, load_checkpoint, load_model_config
+from dextacwam_ros.train import stages as st
+from dextacwam_ros.train.engine import StageSpec, run_stage
+from dextacwam_ros.train.errors import TrainConfigError
+from dextacwam_ros.train.optim import OptimConfig
+from dextacwam_ros.train.recipe import generate_episodes, run_recipe
+
+RECIPE = {
+    "model": "micro",
+    "seed": 5,
+    "threads": 2,
+    "episodes": {"count": 3, "duration_s": 3.0, "seed0": 7001, "task": "handover"},
+    "dataset": {"cameras": ["head"], "val_fraction": 0.34, "anchor_stride": 6},
+    "stage0": {"steps": 3, "batch_size": 4, "lr": 1.0e-3, "weight_decay": 1.0e-4},
+    "stage1": {"steps": 2, "batch_size": 2, "lr": 3.0e-4, "weight_decay": 1.0e-4, "grad_clip": None},
+    "stage2": {"steps": 3, "batch_size": 2, "lr": 3.0e-4, "weight_decay": 1.0e-5},
+    "stage3": {"steps": 3, "batch_size": 2, "lr": 3.0e-4, "weight_decay": 1.0e-5},
+}
+
+
+@pytest.fixture(scope="module")
+def recipe_run(tmp_path_factory) -> tuple[Path, dict]:
+    root = tmp_path_factory.mktemp("recipe")
+    path = root / "recipe.yaml"
+    path.write_text(yaml.safe_dump(RECIPE))
+    report = run_recipe(path, root / "run", root / "model.safetensors", workers=2)
+    return root, report
+
+
+def test_recipe_runs_every_stage_and_writes_a_loadable_checkpoint(recipe_run) -> None:
+    root, report = recipe_run
+    for step in ("episodes", "dataset", "stage0", "stage1", "latent_cache_train", "stage2", "stage3"):
+        assert step in report["steps"], step
+    for k in (0, 1, 2, 3):
+        assert (root / "run" / f"stage{k}" / "latest.json").is_file()
+    assert np.isfinite(report["stage0_val_psnr_db"])
+    assert all(np.isfinite(v) for v in report["val_losses"].values())
+    deployed = load_model_config("micro").replace(compressor={"flow_pre_head": False})
+    model, stats, info = load_checkpoint(root / "model.safetensors", config=deployed)
+    assert stats is not None and info.has_norm_stats
+    # The shipped file keeps the trained weights (bf16-rounded) of the last stage, without the stage-1-only
+    # pre-fusion flow head (as the authors' stage-2/3 checkpoints).
+    assert model.compressor.aux_flow_pre is None and not model.cfg.compressor.flow_pre_head
+    last = load_checkpoint(sorted((root / "run" / "stage3").glob("step_*"))[-1] / "model.safetensors")[0]
+    for k, v in last.state_dict().items():
+        if v.is_floating_point() and not k.startswith("compressor.aux_flow_pre."):
+            torch.testing.assert_close(model.state_dict()[k], v.to(torch.bfloat16).float(), rtol=0, atol=0)
+
+
+def test_stages_train_only_their_parts(recipe_run) -> None:
+    root, _ = recipe_run
+    ck = {k: load_checkpoint(sorted((root / "run" / f"stage{k}").glob("step_*"))[-1] / "model.safetensors")[0]
+          for k in (0, 1, 2, 3)}
+    seeded = build_model(load_model_config("micro"), seed=RECIPE["seed"])
+
+    def same(a, b, prefix: str) -> bool:
+        sa, sb = a.state_dict(), b.state_dict()
+        return all(torch.equal(sa[k], sb[k]) for k in sa if k.startswith(prefix) and sa[k].is_floating_point())
+
+    assert not same(ck[0], seeded, "vae.encoder.") and same(ck[0], seeded, "compressor.")
+    assert same(ck[1], ck[0], "vae.encoder.") and not same(ck[1], ck[0], "compressor.")
+    assert same(ck[2], ck[1], "compressor.") and same(ck[2], ck[1], "action_expert.")
+    assert not same(ck[2], ck[1], "world_model.")
+    assert same(ck[3], ck[2], "compressor.") and not same(ck[3], ck[2], "action_expert.")
+
+
+def test_stage3_learns_beyond_the_untrained_model(recipe_run) -> None:
+    """Held-out action loss after 80 steps (fresh noise and sigma each step) < 0.8 x the untrained model's."""
+    root, _ = recipe_run
+    run = root / "run"
+    model = load_checkpoint(sorted((run / "stage2").glob("step_*"))[-1] / "model.safetensors")[0]
+    train, val = st.LatentWindows(run / "latents" / "train.safetensors"), st.LatentWindows(run / "latents" / "val.safetensors")
+
+    def held_out() -> float:
+        g, rng = torch.Generator().manual_seed(123), np.random.default_rng(123)
+        with torch.no_grad():
+            return float(np.mean([float(st.stage3_loss(model, val.batch(rng, 4, "clean_deploy"), g)["total"])
+                                  for _ in range(6)]))
+
+    model.eval()
+    before = held_out()
+    spec = StageSpec(stage=3, trainable=["world_model", "action_expert"],
+                     optim=OptimConfig(lr=1e-3, weight_decay=1e-5, warmup_steps=10, grad_clip=1.0),
+                     loss_fn=st.stage3_loss, total_steps=80, checkpoint_every=80, log_every=20, seed=9)
+    run_stage(spec, model, st.batches(lambda g: train.batch(g, 4, "clean_deploy"), 11), root / "learn",
+              progress_bar=False, resume=False)
+    model.eval()
+    after = held_out()
+    assert np.isfinite(after) and after < 0.8 * before, (before, after)
+
+
+def test_stage_batches_have_the_layout_shapes(recipe_run) -> None:
+    root, _ = recipe_run
+    store = DatasetStore(root / "run" / "dataset")
+    cfg = load_model_config("micro")
+    rng = np.random.default_rng(0)
+    b = st.TactileClipSampler(store, 2).sample(rng)
+    t = b["gray"].shape[2]
+    assert b["gray"].shape == (2, 5, t, *cfg.image_hw) and b["flow"].shape == (2, 5, t, 24, 32, 3)
+    assert b["pose"].shape == (2, t, cfg.hand_pose_dim) and torch.isfinite(b["flow"]).all()
+    w = st.LatentWindows(root / "run" / "latents" / "train.safetensors").batch(rng, 3, "clean_true")
+    h, ww = cfg.latent_hw
+    assert w["clean"].shape == (3, cfg.num_views, cfg.latent_channels, cfg.t_lat, h, ww)
+    assert w["actions"].shape == (3, cfg.action_chunk, cfg.action_dim) and w["state_token"].shape == (3, cfg.action_dim)
+    assert torch.isfinite(w["clean"]).all() and torch.isfinite(w["actions"]).all()
+
+
+def test_episode_seeds_must_not_reuse_the_demo_seed(tmp_path) -> None:
+    with pytest.raises(TrainConfigError, match="seed0 must be > 0"):
+        generate_episodes(tmp_path, {"count": 1, "duration_s": 2.0, "seed0": 0}, workers=1)
