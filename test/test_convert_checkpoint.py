@@ -19,7 +19,7 @@ from dextacwam_ros.convert.sources import read_stats_json, read_weights_only
 from dextacwam_ros.layout import load_layout
 from dextacwam_ros.model import ChunkPredictor, Observation, build_model, load_checkpoint, load_model_config, save_checkpoint
 
-UPSTREAM = Path(__file__).resolve().parents[2] / "shared" / "upstream"
+from upstream_files import UPSTREAM
 
 
 def _json(name: str) -> Path:

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from pathlib import Path
 
 import pytest
 import torch
@@ -20,7 +19,9 @@ from dextacwam_ros.model.config import ActionConfig, DiTConfig
 from dextacwam_ros.convert.keymaps import DIT_RULES, map_key
 from dextacwam_ros.model.world_model import VisuoTactileWorldModel
 
-FIXTURES = Path(__file__).resolve().parents[2] / "shared" / "upstream" / "fixtures"
+from upstream_files import UPSTREAM
+
+FIXTURES = UPSTREAM / "fixtures"
 TOL = 1e-4
 
 

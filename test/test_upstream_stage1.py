@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
-from pathlib import Path
 
 import pytest
 import torch
@@ -22,7 +21,7 @@ from dextacwam_ros.model.compressor import TactileCompressor, align_pose_to_late
 from dextacwam_ros.model.upstream_keys import convert_upstream_stage1_state_dict, map_upstream_stage1_keys
 from dextacwam_ros.model.vae import GrayToRGB
 
-UPSTREAM = Path(__file__).resolve().parents[2] / "shared" / "upstream"
+from upstream_files import UPSTREAM
 FIXTURE = UPSTREAM / "fixtures" / "dextacwam_stage1_tiny.safetensors"
 TOL = 1e-4
 COMPARED = (
