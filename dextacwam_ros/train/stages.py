@@ -62,7 +62,8 @@ class FrameSampler:
             ep = eps[int(rng.integers(len(eps)))]
             t = int(rng.integers(ep.n_frames))
             if rng.random() < self.tactile_share:
-                g = ep.tactile(t)[int(rng.integers(ep.tactile(t).shape[0]))]
+                fingers = ep.tactile(t)  # [10, H, W]
+                g = fingers[int(rng.integers(fingers.shape[0]))]
                 img = np.repeat(g[..., None], 3, axis=-1)
             else:
                 img = ep.camera(views[int(rng.integers(len(views)))], t)
