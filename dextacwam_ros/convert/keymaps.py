@@ -11,7 +11,7 @@ from __future__ import annotations
 import fnmatch
 from dataclasses import dataclass, field
 
-from dextacwam_ros.model.upstream_keys import DIT_RULES, UPSTREAM_STAGE1_PREFIXES, VAE_RULES
+from dextacwam_ros.model.upstream_keys import DIT_RULES, UPSTREAM_STAGE1_PREFIXES, VAE_RULES, map_key
 
 Rules = tuple[tuple[str, str], ...]
 
@@ -35,17 +35,6 @@ DIT_ACTION = SourceKind("dit+action", DIT_RULES, ("world_model", "action_expert"
 DIT_VIDEO = SourceKind("dit", DIT_RULES, ("world_model",))
 STAGE1 = SourceKind("stage1", STAGE1_RULES, ("vae", "gray_to_rgb", "compressor"))
 VAE = SourceKind("vae", VAE_RULES, ("vae",))
-
-
-def map_key(key: str, rules: Rules) -> str | None:
-    """Upstream key -> project key, or None when no rule covers it."""
-    for src, dst in rules:
-        if src.endswith("."):
-            if key.startswith(src):
-                return dst + key[len(src):]
-        elif key == src:
-            return dst
-    return None
 
 
 def detect_kind(keys: set[str] | list[str]) -> SourceKind:

@@ -41,15 +41,26 @@ UNSUPPORTED_UPSTREAM_STAGE1: dict[str, str] = {
 }
 
 
+def map_key(key: str, rules: tuple[tuple[str, str], ...]) -> str | None:
+    """Upstream key -> project key by a rule table, or None when no rule covers it.
+
+    A rule's upstream prefix ending in "." maps a sub-tree; one without maps exactly that key.
+    """
+    for src, dst in rules:
+        if src.endswith("."):
+            if key.startswith(src):
+                return dst + key[len(src):]
+        elif key == src:
+            return dst
+    return None
+
+
 def upstream_stage1_key(key: str) -> str | None:
     """Project key for one upstream stage-1 key, or None when the table has no rule for it."""
     for reason_prefix in UNSUPPORTED_UPSTREAM_STAGE1:
         if key.startswith(reason_prefix):
             return None
-    for up, ours in UPSTREAM_STAGE1_PREFIXES:
-        if key.startswith(up):
-            return ours + key[len(up):]
-    return None
+    return map_key(key, UPSTREAM_STAGE1_PREFIXES)
 
 
 def map_upstream_stage1_keys(keys: Iterable[str], drop_prefixes: Iterable[str] = ()) -> dict[str, str]:
@@ -124,6 +135,7 @@ VAE_RULES: tuple[tuple[str, str], ...] = (
 __all__ = [
     "DIT_RULES",
     "VAE_RULES",
+    "map_key",
     "UNSUPPORTED_UPSTREAM_STAGE1",
     "UPSTREAM_STAGE1_PREFIXES",
     "convert_upstream_stage1_state_dict",
