@@ -1,0 +1,190 @@
+"""The monitor's run report, ROS-free: the command stream checked independently of the executor, the
+chunks, the health history and every node's latest latency values.
+
+Commands are judged by their stamps (the executor stamps each with its tick time): the period, the
+count and the largest change per tick (a change between two commands n ticks apart counts as n ticks,
+so commands this subscriber missed never look like a jump). Every store is bounded whatever the run
+time: running counts and maxima, RollingStats windows, the last `max_changes` health changes per status.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from dextacwam_ros.core import se3
+from dextacwam_ros.core.params import param
+from dextacwam_ros.core.timing import RollingStats
+
+
+@dataclass
+class MonitorParams:
+    """monitor_node parameters."""
+
+    record_bag: str = param("", "rosbag2 (MCAP) directory for the received messages; empty: none")
+    report_file: str = param("", "JSON report path; empty: none")
+    report_period_s: float = param(2.0, "the report file is rewritten this often (and at shutdown)")
+
+
+# headline figures: (report key, node, latency key)
+HEADLINE = (
+    ("obs_to_chunk_ms.p50", "inference_node", "obs_to_chunk_ms.p50"),
+    ("obs_to_chunk_ms.p95", "inference_node", "obs_to_chunk_ms.p95"),
+    ("model_compute_ms.p50", "inference_node", "model_compute_ms.p50"),
+    ("request_to_latents_ms.p50", "inference_node", "request_to_latents_ms.p50"),
+    ("non_model_after_latents_ms.p50", "inference_node", "non_model_after_latents_ms.p50"),
+    ("world_model_ms.p50", "inference_node", "world_model_ms.p50"),
+    ("action_steps_ms.p50", "inference_node", "action_steps_ms.p50"),
+    ("visual_encode_ms.p50", "inference_node", "visual_encode_ms.p50"),
+    ("compress_compute_ms.p50", "compressor_node", "compress_compute_ms.p50"),
+    ("tactile_to_latent_ms.p50", "inference_node", "tactile_to_latent_ms.p50"),
+    ("camera_to_ingest_ms.p50", "camera_node", "camera_to_ingest_ms.p50"),
+    ("tactile_to_ingest_ms.p50", "tactile_node", "tactile_to_ingest_ms.p50"),
+    ("chunk_to_first_command_ms.p50", "executor_node", "chunk_to_first_command_ms.p50"),
+    ("obs_to_command_ms.p50", "executor_node", "obs_to_command_ms.p50"),
+    ("tick_jitter_ms.p50", "executor_node", "tick_jitter_ms.p50"),
+    ("tick_jitter_ms.p99", "executor_node", "tick_jitter_ms.p99"),
+    ("tick_jitter_ms.max", "executor_node", "tick_jitter_ms.max"),
+    ("idle_ticks", "executor_node", "executor.idle_ticks"),
+    ("idle_ticks_warmup", "executor_node", "executor.idle_ticks_warmup"),
+    ("held_inputs_stopped", "executor_node", "executor.held_inputs_stopped"),
+    ("skipped_steps", "executor_node", "executor.skipped_steps"),
+    ("clamped_ticks", "executor_node", "executor.clamped_ticks"),
+    ("chunks_rejected", "executor_node", "executor.rejected"),
+    ("chunks_published", "inference_node", "chunks"),
+    ("camera_dropped", "camera_node", "dropped_messages"),
+)
+
+
+@dataclass
+class _Stream:
+    """First/last stamp, count and the previous value of one command stream."""
+
+    first_ns: int | None = None
+    last_ns: int | None = None
+    count: int = 0
+    prev: Any = None
+
+    def ticks_since_last(self, t_ns: int, period_ns: int) -> int:
+        return 0 if self.last_ns is None else max(0, round((t_ns - self.last_ns) / period_ns))
+
+    def note(self, t_ns: int, value: Any) -> None:
+        self.first_ns = t_ns if self.first_ns is None else self.first_ns
+        self.last_ns, self.prev = t_ns, value
+        self.count += 1
+
+
+class RunReport:
+    """Everything the monitor reports; feed it from any one thread (the caller locks)."""
+
+    def __init__(self, period_ns: int, window: int = 10_000, max_changes: int = 20) -> None:
+        self.period_ns = int(period_ns)
+        self.max_changes = int(max_changes)
+        self.cmd_period = RollingStats(window)
+        self.chunk_period = RollingStats(window)
+        self.hand = _Stream()
+        self.targets: dict[str, _Stream] = {}
+        self.last_chunk_ns: int | None = None
+        self.chunks = 0
+        self.max_step = {"trans_m": 0.0, "rot_rad": 0.0, "hand_rad": 0.0}
+        self.bad_commands = 0
+        self.invalid_se3 = 0
+        self.recorded = 0
+        self.node_values: dict[str, dict[str, str]] = {}
+        self.health: dict[str, dict[str, Any]] = {}
+
+    # -- commands -----------------------------------------------------------------------------
+    def bad_command(self) -> None:
+        """A command that could not be read (non-finite, not a pose): counted."""
+        self.bad_commands += 1
+
+    def target(self, topic: str, t_ns: int, T: np.ndarray) -> None:
+        """One EE target (4x4) stamped with its tick time."""
+        if not se3.is_valid_se3(T):
+            self.invalid_se3 += 1
+        s = self.targets.setdefault(topic, _Stream())
+        n = s.ticks_since_last(t_ns, self.period_ns)
+        if s.prev is not None and n:
+            self.max_step["trans_m"] = max(self.max_step["trans_m"], float(np.linalg.norm(T[:3, 3] - s.prev[:3, 3])) / n)
+            self.max_step["rot_rad"] = max(self.max_step["rot_rad"], float(se3.rotation_angle(s.prev[:3, :3].T @ T[:3, :3])) / n)
+        s.note(t_ns, T)
+
+    def hand_command(self, t_ns: int, q: np.ndarray) -> bool:
+        """One hand joint command stamped with its tick time; False (counted) when not finite."""
+        if not np.all(np.isfinite(q)):
+            self.bad_command()
+            return False
+        s = self.hand
+        n = s.ticks_since_last(t_ns, self.period_ns)
+        if s.prev is not None and s.prev.shape == q.shape and n:
+            self.max_step["hand_rad"] = max(self.max_step["hand_rad"], float(np.abs(q - s.prev).max()) / n)
+        if s.last_ns is not None:
+            self.cmd_period.add((t_ns - s.last_ns) / 1e6)
+        s.note(t_ns, q)
+        return True
+
+    def chunk(self, t_obs_ns: int) -> None:
+        """A chunk, by its observation time (its stamp): the period is between observations, not arrivals."""
+        self.chunks += 1
+        if self.last_chunk_ns is not None:
+            self.chunk_period.add((t_obs_ns - self.last_chunk_ns) / 1e6)
+        self.last_chunk_ns = t_obs_ns
+
+    # -- diagnostics ----------------------------------------------------------------------------
+    def latency_values(self, node: str, values: dict[str, str]) -> None:
+        self.node_values[node] = values
+
+    def status(self, name: str, level: str, message: str, t_rel_s: float) -> None:
+        """One /diagnostics status: counted per level; a change of level or message is kept (the last max_changes)."""
+        h = self.health.setdefault(name, {"levels": {}, "last": None, "changes": []})
+        h["levels"][level] = h["levels"].get(level, 0) + 1
+        if h["last"] != (level, message):
+            h["changes"].append([round(t_rel_s, 3), level, message])
+            del h["changes"][: -self.max_changes]
+        h["last"] = (level, message)
+
+    # -- the report -----------------------------------------------------------------------------
+    def stored_items(self) -> int:
+        """How many values this report holds (bounded: see the module doc)."""
+        return (len(self.cmd_period) + len(self.chunk_period) + sum(len(h["changes"]) for h in self.health.values())
+                + sum(len(v) for v in self.node_values.values()))
+
+    def report(self) -> dict[str, Any]:
+        s = self.hand
+        span = (s.last_ns - s.first_ns) / 1e9 if s.count > 1 and s.last_ns is not None and s.first_ns is not None else 0.0
+        headline = {key: _num(self.node_values.get(node, {}).get(fld)) for key, node, fld in HEADLINE}
+        run = {
+            "commands": s.count,
+            "command_span_s": round(span, 3),
+            "command_rate_hz": round((s.count - 1) / span, 3) if span > 0 else 0.0,
+            "command_period_ms.p50": _num(self.cmd_period.p50),
+            "command_period_ms.p99": _num(self.cmd_period.p99),
+            "chunks_received": self.chunks,
+            "chunk_period_ms.p50": _num(self.chunk_period.p50),
+            "chunk_period_ms.max": _num(self.chunk_period.max),
+            "max_step_trans_m": round(self.max_step["trans_m"], 6),
+            "max_step_rot_rad": round(self.max_step["rot_rad"], 6),
+            "max_step_hand_rad": round(self.max_step["hand_rad"], 6),
+            "non_finite_commands": self.bad_commands,
+            "invalid_se3_commands": self.invalid_se3,
+            "recorded_messages": self.recorded,
+        }
+        health = {name: {"levels": dict(h["levels"]), "last": list(h["last"]) if h["last"] else None,
+                         "changes": [list(c) for c in h["changes"]]} for name, h in sorted(self.health.items())}
+        nodes = {k: dict(v) for k, v in sorted(self.node_values.items())}
+        return {"summary": headline, "run": run, "health": health, "nodes": nodes}
+
+
+def _num(v: Any) -> float | None:
+    """A reported value as a rounded number; None when absent, not a number or NaN."""
+    if v is None:
+        return None
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return None
+    return None if math.isnan(f) else round(f, 3)
+

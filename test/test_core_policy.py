@@ -1,0 +1,201 @@
+"""The ROS-free model side of the nodes: the tactile model read by key, partial loading, capture
+selection, observation assembly, the request gate, the chunk policy, node parameters from dataclasses."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+import msg_adapters as ma
+from dextacwam_ros.core.errors import ParamError
+from dextacwam_ros.core.observation import ObservationIncomplete
+from dextacwam_ros.core.params import build, fields_of
+from dextacwam_ros.core.scheduler import InferenceScheduler, SchedulerParams
+from dextacwam_ros.layout import load_layout, resolve_package_file
+from dextacwam_ros.model import ChunkPredictor, Observation, load_checkpoint
+from dextacwam_ros.model.checkpoint import NotLoaded
+from dextacwam_ros.model.errors import ModelError
+from dextacwam_ros.policy.capture import CaptureParams, CaptureRefused, CaptureSelector
+from dextacwam_ros.policy.gate import GateParams, RequestGate
+from dextacwam_ros.policy.loading import INFERENCE_SKIPS, ModelSource
+from dextacwam_ros.policy.observation import ObservationAssembler, ObservationParams
+from dextacwam_ros.policy.tactile import PARTS, TactileCompression, TactileModel
+
+LAY = load_layout()
+MS = 1_000_000
+P = LAY.period_ns
+CKPT = str(resolve_package_file(ModelSource().checkpoint))
+
+
+@pytest.fixture(scope="module")
+def full():
+    return load_checkpoint(CKPT)[0]
+
+
+@pytest.fixture(scope="module")
+def tactile():
+    return TactileModel.from_checkpoint(CKPT)
+
+
+def test_tactile_model_reads_only_its_parts_and_matches_the_whole_model(full, tactile) -> None:
+    model, stats, info = tactile
+    n_parts = sum(1 for k in full.state_dict() if any(k == p or k.startswith(p + ".") for p in PARTS))
+    assert info.n_tensors == n_parts and stats is not None
+    assert not hasattr(model, "world_model") and not hasattr(model, "action_expert")
+    assert isinstance(model.vae.decoder, NotLoaded)
+    with pytest.raises(ModelError, match="vae.decoder is not loaded"):
+        model.vae.decoder(torch.zeros(1))
+    n_full = sum(p.numel() for p in full.parameters())
+    assert sum(p.numel() for p in model.parameters()) < 0.35 * n_full
+    g = torch.Generator().manual_seed(1)
+    fr = torch.randint(0, 256, (2, 5, *LAY.image_hw), dtype=torch.uint8, generator=g)
+    z, z_full = model.encode_tactile_frames(fr), full.encode_tactile_frames(fr)
+    torch.testing.assert_close(z, z_full, rtol=0, atol=0)
+    f = torch.cat([z[1]] * 4 + [z[1].expand(-1, -1, 2, -1, -1)], dim=2)
+    pose = torch.linspace(-1, 1, 22)
+    torch.testing.assert_close(model.compress(1, f, pose), full.compress(1, f, pose), rtol=0, atol=0)
+
+
+def test_inference_skips_the_tactile_modules_and_predicts_the_same_chunk(full) -> None:
+    part, _, info = load_checkpoint(CKPT, skip=INFERENCE_SKIPS)
+    assert isinstance(part.compressor, NotLoaded) and isinstance(part.vae.decoder, NotLoaded)
+    assert info.n_tensors < len(full.state_dict())
+    with pytest.raises(ModelError, match="compressor is not loaded"):
+        part.compressor(torch.zeros(1))
+    cfg = full.cfg
+    c, (h, w) = cfg.latent_channels, cfg.latent_hw
+    g = torch.Generator().manual_seed(2)
+    obs = Observation(visual=torch.randn(1, c, 4, h, w, generator=g), tactile=torch.randn(2, c, cfg.t_lat, h, w, generator=g),
+                      state=torch.zeros(cfg.action_dim))
+    a = ChunkPredictor(part, num_steps=2, seed=3).predict(obs).actions
+    b = ChunkPredictor(full, num_steps=2, seed=3).predict(obs).actions
+    np.testing.assert_array_equal(a, b)
+
+
+def test_tactile_compression_memory_per_hand_and_restart(tactile) -> None:
+    comp = TactileCompression(tactile[0], LAY, 0.0, 1.0)
+    assert comp.future_from_frame
+    stacks = [np.full((5, *LAY.image_hw), v, np.uint8) for v in (10, 200)]
+    q = np.zeros(2 * comp.n_hand_joints)
+    z, ms = comp.compress(stacks, q, 0)
+    assert z.shape == (2, tactile[0].cfg.latent_channels, comp.t_lat, *tactile[0].cfg.latent_hw) and ms > 0
+    assert np.all(np.isfinite(z)) and not np.allclose(z[0], z[1])
+    comp.compress(stacks, q, 60 * P)  # a chunk later: committed
+    assert comp.memory["left"].stamps_ns() == [0, 0, 60 * P, 60 * P]
+    comp.reset("left")
+    comp.compress(stacks, q, 70 * P)
+    assert comp.memory["left"].stamps_ns() == [70 * P] * 4
+    assert comp.memory["right"].stamps_ns() == [0, 0, 60 * P, 70 * P]
+
+
+def test_capture_retries_then_refuses_with_the_reason_and_never_repeats_a_capture() -> None:
+    sel = CaptureSelector(list(LAY.hands), CaptureParams())
+    now = 10_000 * MS
+    assert sel.pick(now, final=False) is None
+    with pytest.raises(CaptureRefused) as e:
+        sel.pick(now, final=True)
+    assert e.value.counter == "left.no_data"
+    stack = np.zeros((5, *LAY.image_hw), np.uint8)
+    sel.push_stack("left", now - 50 * MS, stack)
+    sel.push_stack("right", now - 45 * MS, stack)
+    with pytest.raises(CaptureRefused) as e:
+        sel.pick(now, final=True)
+    assert e.value.counter == "no_hand_pose"
+    sel.push_joints(now - 48 * MS, np.arange(44.0))
+    cap = sel.pick(now, final=True)
+    assert cap.t_ns == now - 45 * MS and len(cap.stacks) == 2 and cap.q_hands[3] == 3.0
+    sel.done(cap.t_ns)
+    assert sel.pick(now, final=False) is None
+    with pytest.raises(CaptureRefused) as e:
+        sel.pick(now, final=True)
+    assert e.value.counter == "no_new_stacks"
+    sel.push_stack("left", now - 10 * MS, stack)
+    sel.push_stack("right", now - 10 * MS, stack)
+    with pytest.raises(CaptureRefused) as e:
+        sel.pick(now + 400 * MS, final=True)
+    assert e.value.counter == "stale"
+
+
+def _assembler(**kw) -> ObservationAssembler:
+    a = ObservationAssembler(LAY, ObservationParams(**kw))
+    return a
+
+
+def _feed(a: ObservationAssembler, t_end: int, cameras: bool = True) -> None:
+    T = np.eye(4)
+    for t in range(t_end - 20 * P, t_end + 1, P):
+        if cameras:
+            a.push_frame("head", t, np.zeros((*LAY.image_hw, 3), np.uint8))
+        a.push_joints(t, np.zeros(len(LAY.all_joint_names)))
+        for h in LAY.hands:
+            a.push_pose(h, t, T)
+
+
+def test_assembly_waits_for_the_answer_and_for_inputs_in_flight_then_refuses_naming_the_stream() -> None:
+    a = _assembler()
+    t_obs = 5_000 * P
+    z = np.zeros((2, 128, 6, 6, 8), np.float32)
+    _feed(a, t_obs - 3 * P)
+    a.push_latents(t_obs, z, recv_ns=t_obs + 200 * MS)
+    with pytest.raises(ObservationIncomplete, match="tactile_latent: WAITING"):
+        a.assemble(request_ns=t_obs + 250 * MS, now_ns=t_obs + 260 * MS)  # answered before the request
+    with pytest.raises(ObservationIncomplete) as e:
+        a.assemble(request_ns=t_obs + 100 * MS, now_ns=t_obs + 250 * MS)  # camera up to t_obs still in flight
+    assert e.value.reason == "WAITING"
+    with pytest.raises(ObservationIncomplete) as e:
+        a.assemble(request_ns=t_obs + 100 * MS, now_ns=t_obs + 400 * MS)  # waited input_wait_s: refused
+    assert (e.value.stream, e.value.reason) == ("camera/head", "NOT_SYNCHRONISED")
+    with pytest.raises(ObservationIncomplete, match="WAITING"):  # the refused latents were consumed
+        a.assemble(request_ns=t_obs + 100 * MS, now_ns=t_obs + 410 * MS)
+    _feed(a, t_obs + 3 * P)
+    a.push_latents(t_obs, z, recv_ns=t_obs + 200 * MS)
+    obs = a.assemble(request_ns=t_obs + 100 * MS, now_ns=t_obs + 420 * MS)
+    assert obs.t_obs == t_obs and obs.latents is z and len(obs.frames) == 1 and obs.q.shape == (len(LAY.all_joint_names),)
+    with pytest.raises(ObservationIncomplete, match="STALE"):
+        a.push_latents(t_obs, z, recv_ns=t_obs + 200 * MS)
+        a.assemble(request_ns=t_obs, now_ns=t_obs + 900 * MS)
+
+
+def test_gate_one_request_in_flight_timeout_and_the_synchronous_baseline() -> None:
+    sched = InferenceScheduler(LAY, SchedulerParams())
+    g = RequestGate(LAY, sched, GateParams())
+    t = 1_000 * P
+    assert g.decide(t) == "request" and g.pending() == t
+    assert g.decide(t + 10 * MS) is None                     # in flight
+    assert g.decide(t + 1001 * MS) == "timeout" and g.pending() is None
+    assert g.decide(t + 1400 * MS) == "request"
+    g.start()
+    assert g.decide(t + 3000 * MS) is None                   # busy: one inference at a time
+    g.finished(t + 1400 * MS, t + 2000 * MS)
+    s = RequestGate(LAY, InferenceScheduler(LAY, SchedulerParams()), GateParams(mode="synchronous"))
+    assert s.decide(t) == "request"
+    s.start()
+    s.finished(t, t + 500 * MS)
+    end = t + 500 * MS + LAY.chunk_len * P
+    assert s.decide(end - MS) is None and s.decide(end) == "request"  # only after the whole chunk played
+
+
+def test_params_from_dataclasses_name_bad_values() -> None:
+    names = [n for n, _, _ in fields_of(SchedulerParams, "scheduler.")]
+    assert "scheduler.margin_steps" in names and all(d for _, _, d in fields_of(SchedulerParams))
+    assert build(GateParams, {"mode": "synchronous"}).mode == "synchronous"
+    with pytest.raises(ParamError, match=r"GateParams.mode: 'sync' is not one of \['async', 'synchronous'\]"):
+        build(GateParams, {"mode": "sync"})
+    with pytest.raises(ParamError, match="CaptureParams.max_age_s: expected a finite number"):
+        build(CaptureParams, {"max_age_s": "x"})
+    with pytest.raises(ParamError, match="unknown parameter"):
+        build(CaptureParams, {"max_age": 1.0})
+    with pytest.raises(ParamError, match="scheduler.margin_steps: expected an integer"):
+        build(SchedulerParams, {"scheduler.margin_steps": 1.5}, "scheduler.")
+    assert dataclasses.asdict(ObservationParams())["cameras"] == ["head"]
+
+
+def test_hand_latents_travel_as_one_image() -> None:
+    z = np.random.default_rng(0).standard_normal((2, 128, 6, 6, 8)).astype(np.float32)
+    msg = ma.hand_latents_to_image(z, 123, frame_id="tactile_latent")
+    np.testing.assert_array_equal(ma.image_to_hand_latents(msg, 2, 6), z)
+    with pytest.raises(ma.ImageFormatError, match="not 5 hands"):
+        ma.image_to_hand_latents(msg, 5, 6)
