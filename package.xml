@@ -23,6 +23,8 @@
   <exec_depend>python3-safetensors-pip</exec_depend>
   <exec_depend>python3-diffusers-pip</exec_depend>
   <exec_depend>python3-mcap-pip</exec_depend>
+  <exec_depend>python3-zstandard</exec_depend>
+  <exec_depend>python3-lz4</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>

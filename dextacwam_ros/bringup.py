@@ -27,6 +27,7 @@ import yaml
 
 from dextacwam_ros import stack
 from dextacwam_ros.layout import params_dir
+from dextacwam_ros.nodes.runner import PARENT_PID_ENV
 from dextacwam_ros.ros_env import configure_ros_env
 from dextacwam_ros.stopflag import StopFlag
 
@@ -52,7 +53,7 @@ class Bringup:
         self.env["PYTHONUNBUFFERED"] = "1"
         log_dir.mkdir(parents=True, exist_ok=True)
 
-    def command(self, spec: stack.NodeSpec, extra: list[str] | None = None) -> list[str]:
+    def command(self, spec: stack.NodeSpec, extra: list[str] | None = None, node_name: str = "") -> list[str]:
         """The node's command line, with a params file that has this run's overrides merged in.
 
         (A --params-file value wins over a -p on the same command line in rcl, whatever the order, so
@@ -62,10 +63,12 @@ class Bringup:
         params = self.params_file
         if kvs:
             params = self.log_dir / f"{spec.name}.params.yaml"
-            params.write_text(yaml.safe_dump(merge_overrides(self.params_file, spec.name, kvs)), encoding="utf-8")
-        return [sys.executable, "-m", spec.module, "--ros-args", "--params-file", str(params)]
+            params.write_text(yaml.safe_dump(merge_overrides(self.params_file, node_name or spec.name, kvs)), encoding="utf-8")
+        own = ["--params-file", str(params_dir() / spec.params)] if spec.params else []
+        rename = ["-r", f"__node:={node_name}"] if node_name else []  # e.g. one bridge per side: two names
+        return [sys.executable, "-m", spec.module, "--ros-args", *rename, *own, "--params-file", str(params)]
 
-    def start(self, name: str, extra: list[str] | None = None) -> Child:
+    def start(self, name: str, extra: list[str] | None = None, node_name: str = "") -> Child:
         spec = stack.node(name)
         env = dict(self.env)
         threads = str(spec.torch_threads)
@@ -73,13 +76,12 @@ class Bringup:
         # (spinning workers of one process starve the others: 2-3x slower inference measured here).
         env.update(OMP_NUM_THREADS=threads, MKL_NUM_THREADS=threads, DEXTACWAM_TORCH_THREADS=threads,
                    OMP_WAIT_POLICY=env.get("OMP_WAIT_POLICY", "PASSIVE"))
-        if spec.spin_priority:
-            env.setdefault("DEXTACWAM_SPIN_PRIORITY", str(spec.spin_priority))
-        if spec.process_priority:
-            env.setdefault("DEXTACWAM_PROCESS_PRIORITY", str(spec.process_priority))
+        for k, v in spec.priority_env().items():  # the node table's priorities (core.realtime); the caller's env wins
+            env.setdefault(k, v)
+        env[PARENT_PID_ENV] = str(os.getpid())  # the node ends itself when this process dies (nodes/runner.py)
         log_path = self.log_dir / f"{name}.log"
         fh = open(log_path, "wb")  # noqa: SIM115 - owned by the child for its lifetime
-        proc = subprocess.Popen(self.command(spec, extra), stdout=fh, stderr=subprocess.STDOUT, env=env,
+        proc = subprocess.Popen(self.command(spec, extra, node_name), stdout=fh, stderr=subprocess.STDOUT, env=env,
                                 start_new_session=True)
         fh.close()
         child = Child(name, proc, log_path)
@@ -243,6 +245,14 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--ready-timeout", type=float, default=180.0, help="seconds to wait for the inference node")
     ap.add_argument("--no-monitor", action="store_true", help="do not start the monitor node")
     ap.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID for every process")
+    ap.add_argument("--split", choices=sorted(stack.SPLIT), help="run one side of the split deployment (docs/remote.md): "
+                    "robot (ingestion, executor, monitor, replay) or gpu (compression, inference), linked by zenoh_bridge")
+    ap.add_argument("--zenoh-config", default="", help="Zenoh config file of this side's bridge "
+                    "(default: params/zenoh_<side>.yaml)")
+    ap.add_argument("--zenoh-connect", default="", help="endpoints the bridge connects to, e.g. tcp/10.0.0.2:7447")
+    ap.add_argument("--zenoh-listen", default="", help="endpoints the bridge listens on, e.g. tcp/0.0.0.0:7447")
+    ap.add_argument("--compress-images", action="store_true",
+                    help="split: images cross as PNG (tactile) / JPEG (cameras); set the same on both sides")
     ap.add_argument("-p", "--param", action="append", default=[], metavar="NODE:NAME:=VALUE",
                     help="extra parameter for one node, e.g. executor_node:blend_steps:=8")
     return ap.parse_args(argv)
@@ -268,6 +278,15 @@ def run(a: argparse.Namespace) -> int:
             mon.append(f"record_bag:={a.record.resolve()}")
         if a.report:
             mon.append(f"report_file:={a.report.resolve()}")
+    if a.split:
+        if a.split == "gpu" and (a.bag or a.record or a.report):
+            raise SystemExit("[bringup] --bag, --record and --report belong to the robot side (--split robot)")
+        peer = next(s for s in stack.SPLIT if s != a.split)
+        bridge = overrides.setdefault("zenoh_bridge", [])
+        bridge += [f"side:={a.split}", f"peer:={peer}", f"zenoh_config:={a.zenoh_config or f'params/zenoh_{a.split}.yaml'}"]
+        bridge += [f"zenoh_connect:={a.zenoh_connect}"] if a.zenoh_connect else []
+        bridge += [f"zenoh_listen:={a.zenoh_listen}"] if a.zenoh_listen else []
+        bridge += ["image_codec:=compressed"] if a.compress_images else []
     b = Bringup(a.params, a.log_dir, overrides, domain_id=a.domain_id)
     stop = StopFlag()  # set from the signal handlers: no lock may be taken there
 
@@ -282,9 +301,10 @@ def run(a: argparse.Namespace) -> int:
     watcher = ReadyWatcher(b.env)
     rc = 0
     try:
-        names = [s.name for s in stack.core_nodes()] + ([] if a.no_monitor else ["monitor_node"])
-        for name in names:
-            b.start(name)
+        names = list(stack.SPLIT[a.split]) if a.split else [s.name for s in stack.core_nodes()]
+        names += [] if a.no_monitor or a.split == "gpu" else ["monitor_node"]
+        for name in names:  # the two sides' bridges report under two names (zenoh_bridge_robot, _gpu)
+            b.start(name, node_name=f"{name}_{a.split}" if name == "zenoh_bridge" else "")
         print(f"[bringup] started {names} (logs in {a.log_dir})", flush=True)
         t0 = time.monotonic()
         while not watcher.ready.is_set() and not stop.is_set():

@@ -23,6 +23,14 @@ class NodeSpec:
     torch_threads: int = 1    # OMP/MKL threads given to the process
     spin_priority: int = 0    # SCHED_FIFO priority of the spin (message) thread where permitted; 0: normal
     process_priority: int = 0  # SCHED_FIFO priority of every thread of the process (middleware included); 0: normal
+    thread_priority: int = 0  # SCHED_FIFO priority of the node's own timing thread (executor ticks, replay publishing)
+    params: str = ""          # its own params file in params/, given before the stack's (which wins)
+
+    def priority_env(self) -> dict[str, str]:
+        """The environment that asks the process for these priorities (applied by core.realtime)."""
+        from dextacwam_ros.core.realtime import env_for
+
+        return env_for(self.process_priority, self.spin_priority, self.thread_priority)
 
 
 # Start order matters only for readiness: consumers first, so no early message is lost.
@@ -31,27 +39,45 @@ NODES: tuple[NodeSpec, ...] = (
     # is not preempted there while the (higher-priority) tick thread waits for the lock. Every other
     # thread of the process is real-time too (process_priority): a normal-priority thread holding the
     # GIL while the cores are busy with real-time work stalled the tick thread (13-32 missed ticks).
+    # The tick thread runs above everything else of the stack.
     NodeSpec("executor_node", "dextacwam_ros.nodes.executor_node", "30 Hz chunk executor: latency matching, blending, clamps, hold",
-             spin_priority=40, process_priority=40),
-    NodeSpec("inference_node", "dextacwam_ros.nodes.inference_node", "world-model/action server: asynchronous 54-step chunk inference", torch_threads=1,
-             spin_priority=20, process_priority=10),
+             spin_priority=40, process_priority=40, thread_priority=50),
+    NodeSpec("inference_node", "dextacwam_ros.nodes.inference_node", "world-model/action server: asynchronous 54-step chunk inference",
+             torch_threads=1, spin_priority=20, process_priority=10),
     # Model nodes: compressor and inference run one after the other (request -> latents -> chunk), each
-    # on one torch thread, the whole process (model worker included) at SCHED_FIFO 10, above ingestion, below the executor and the spin threads:
-    # on the 2-core demo machine that keeps one core for the chunk's critical path and leaves the other
+    # on one torch thread, the whole process (model worker included) at SCHED_FIFO 10, above ingestion,
+    # below the executor and the spin threads: on the 2-core demo machine that keeps one core for the
+    # chunk's critical path and leaves the other
     # to ingestion. Measured (docs/architecture.md): time-sliced with ingestion at normal priority the
     # chunk took ~1 s (idle ticks); two threads at FIFO lose more to the other core's preemptions.
     # Ingestion (camera, tactile) runs at FIFO 5, every thread of it (middleware included): below the
     # model, above the monitor and anything else on the machine, so it is not starved behind them.
-    NodeSpec("compressor_node", "dextacwam_ros.nodes.compressor_node", "tactile compression: gray->RGB, frozen VAE, finger- and pose-aware compressor", torch_threads=1,
-             spin_priority=20, process_priority=10),
-    NodeSpec("tactile_node", "dextacwam_ros.nodes.tactile_node", "tactile-image ingestion: 10 fingertips -> 2 synchronised hand stacks, health",
+    NodeSpec("compressor_node", "dextacwam_ros.nodes.compressor_node",
+             "tactile compression: gray->RGB, frozen VAE, finger- and pose-aware compressor",
+             torch_threads=1, spin_priority=20, process_priority=10),
+    NodeSpec("tactile_node", "dextacwam_ros.nodes.tactile_node",
+             "tactile-image ingestion: 10 fingertips -> 2 synchronised hand stacks, health",
              process_priority=5),
     NodeSpec("camera_node", "dextacwam_ros.nodes.camera_node", "camera ingestion: decode, RGB 192x256 antialiased",
              process_priority=5),
-    NodeSpec("monitor_node", "dextacwam_ros.nodes.monitor_node", "latency/health report and command recording to a bag", core=False),
-    NodeSpec("bag_replay", "dextacwam_ros.nodes.bag_replay", "replay a recorded bag on its topics in real time (stands in for the robot)", core=False,
-             process_priority=30),  # as its publishing thread (see the executor)
+    # The monitor records what the stack commands: at the lowest real-time priority, below every stack
+    # process but above any normal-priority job on the machine, which starved it for seconds (commands
+    # lost from the report and the output bag once their keep-last queues overflowed).
+    NodeSpec("monitor_node", "dextacwam_ros.nodes.monitor_node", "latency/health report and command recording to a bag", core=False,
+             process_priority=1),
+    NodeSpec("bag_replay", "dextacwam_ros.nodes.bag_replay", "replay a recorded bag on its topics in real time (stands in for the robot)",
+             core=False, process_priority=30, thread_priority=30),  # every thread as its publishing thread (see the executor)
+    # the split deployment's link between the robot PC and the GPU server (docs/remote.md); it carries
+    # the GPU side's input and the robot side's chunks: real-time as ingestion, below the model
+    NodeSpec("zenoh_bridge", "dextacwam_ros.nodes.zenoh_bridge", "ROS 2 topics <-> Zenoh (split deployment: robot PC / GPU server)",
+             core=False, process_priority=5, params="zenoh_bridge.yaml"),
 )
+
+# The split deployment (`dextacwam-stack --split robot|gpu`): the processes of each side, in start order.
+SPLIT: dict[str, tuple[str, ...]] = {
+    "robot": ("zenoh_bridge", "executor_node", "tactile_node", "camera_node"),  # + monitor_node, bag_replay
+    "gpu": ("zenoh_bridge", "inference_node", "compressor_node"),
+}
 
 # Executables that are not ROS nodes (console tools).
 TOOLS: dict[str, str] = {
@@ -120,15 +146,15 @@ def render_launch() -> str:
             lines += [
                 f"    actions.append(Node(package='dextacwam_ros', executable='{s.name}', name='{s.name}',",
                 "                        parameters=[params, {'bag': bag}], output='screen',",
+                f"                        additional_env={s.priority_env()!r},",
                 "                        condition=IfCondition(PythonExpression([\"'\", bag, \"' != ''\"]))))",
             ]
         elif s.core:
+            env = {"OMP_NUM_THREADS": str(s.torch_threads), "DEXTACWAM_TORCH_THREADS": str(s.torch_threads), **s.priority_env()}
             lines += [
                 f"    actions.append(Node(package='dextacwam_ros', executable='{s.name}', name='{s.name}',",
                 "                        parameters=[params], output='screen',",
-                f"                        additional_env={{'OMP_NUM_THREADS': '{s.torch_threads}', "
-                f"'DEXTACWAM_TORCH_THREADS': '{s.torch_threads}', 'DEXTACWAM_SPIN_PRIORITY': '{s.spin_priority}', "
-                f"'DEXTACWAM_PROCESS_PRIORITY': '{s.process_priority}'}}))",
+                f"                        additional_env={env!r}))",
             ]
     lines += ["    return LaunchDescription(actions)", ""]
     return "\n".join(lines)

@@ -24,20 +24,21 @@ def generate_launch_description():
     ]
     actions.append(Node(package='dextacwam_ros', executable='executor_node', name='executor_node',
                         parameters=[params], output='screen',
-                        additional_env={'OMP_NUM_THREADS': '1', 'DEXTACWAM_TORCH_THREADS': '1', 'DEXTACWAM_SPIN_PRIORITY': '40', 'DEXTACWAM_PROCESS_PRIORITY': '40'}))
+                        additional_env={'OMP_NUM_THREADS': '1', 'DEXTACWAM_TORCH_THREADS': '1', 'DEXTACWAM_PROCESS_PRIORITY': '40', 'DEXTACWAM_SPIN_PRIORITY': '40', 'DEXTACWAM_THREAD_PRIORITY': '50'}))
     actions.append(Node(package='dextacwam_ros', executable='inference_node', name='inference_node',
                         parameters=[params], output='screen',
-                        additional_env={'OMP_NUM_THREADS': '1', 'DEXTACWAM_TORCH_THREADS': '1', 'DEXTACWAM_SPIN_PRIORITY': '20', 'DEXTACWAM_PROCESS_PRIORITY': '10'}))
+                        additional_env={'OMP_NUM_THREADS': '1', 'DEXTACWAM_TORCH_THREADS': '1', 'DEXTACWAM_PROCESS_PRIORITY': '10', 'DEXTACWAM_SPIN_PRIORITY': '20'}))
     actions.append(Node(package='dextacwam_ros', executable='compressor_node', name='compressor_node',
                         parameters=[params], output='screen',
-                        additional_env={'OMP_NUM_THREADS': '1', 'DEXTACWAM_TORCH_THREADS': '1', 'DEXTACWAM_SPIN_PRIORITY': '20', 'DEXTACWAM_PROCESS_PRIORITY': '10'}))
+                        additional_env={'OMP_NUM_THREADS': '1', 'DEXTACWAM_TORCH_THREADS': '1', 'DEXTACWAM_PROCESS_PRIORITY': '10', 'DEXTACWAM_SPIN_PRIORITY': '20'}))
     actions.append(Node(package='dextacwam_ros', executable='tactile_node', name='tactile_node',
                         parameters=[params], output='screen',
-                        additional_env={'OMP_NUM_THREADS': '1', 'DEXTACWAM_TORCH_THREADS': '1', 'DEXTACWAM_SPIN_PRIORITY': '0', 'DEXTACWAM_PROCESS_PRIORITY': '5'}))
+                        additional_env={'OMP_NUM_THREADS': '1', 'DEXTACWAM_TORCH_THREADS': '1', 'DEXTACWAM_PROCESS_PRIORITY': '5'}))
     actions.append(Node(package='dextacwam_ros', executable='camera_node', name='camera_node',
                         parameters=[params], output='screen',
-                        additional_env={'OMP_NUM_THREADS': '1', 'DEXTACWAM_TORCH_THREADS': '1', 'DEXTACWAM_SPIN_PRIORITY': '0', 'DEXTACWAM_PROCESS_PRIORITY': '5'}))
+                        additional_env={'OMP_NUM_THREADS': '1', 'DEXTACWAM_TORCH_THREADS': '1', 'DEXTACWAM_PROCESS_PRIORITY': '5'}))
     actions.append(Node(package='dextacwam_ros', executable='bag_replay', name='bag_replay',
                         parameters=[params, {'bag': bag}], output='screen',
+                        additional_env={'DEXTACWAM_PROCESS_PRIORITY': '30', 'DEXTACWAM_THREAD_PRIORITY': '30'},
                         condition=IfCondition(PythonExpression(["'", bag, "' != ''"]))))
     return LaunchDescription(actions)

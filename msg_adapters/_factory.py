@@ -28,7 +28,7 @@ class RclpyFactory:
     """Builds rclpy message objects (the generated Python classes of the message packages)."""
 
     @staticmethod
-    @functools.lru_cache(maxsize=None)
+    @functools.cache
     def msg_class(msgtype: str) -> Any:
         pkg, _, name = msgtype.split("/")
         return getattr(importlib.import_module(f"{pkg}.msg"), name)

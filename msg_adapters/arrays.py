@@ -20,7 +20,7 @@ def float_array_to_msg(arr: np.ndarray, labels: Sequence[str], types: Any = None
     strides = [int(np.prod(a.shape[i:])) for i in range(a.ndim)]
     dims = [
         f.new("std_msgs/msg/MultiArrayDimension", label=str(lbl), size=int(n), stride=int(s))
-        for lbl, n, s in zip(labels, a.shape, strides)
+        for lbl, n, s in zip(labels, a.shape, strides, strict=True)
     ]
     layout = f.new("std_msgs/msg/MultiArrayLayout", dim=dims, data_offset=0)
     return f.new("std_msgs/msg/Float32MultiArray", layout=layout, data=f.f32_seq(a.reshape(-1)))

@@ -31,6 +31,10 @@ class DiagnosticFormatError(MsgAdapterError):
     """A diagnostic status has an unknown level or malformed key/values."""
 
 
+class StampError(MsgAdapterError):
+    """A header stamp is zero, negative, not normalised, or outside the window around now."""
+
+
 def where(source: str, msg: object | None = None) -> str:
     """Label for error messages: the given source (topic), else the header's frame_id."""
     if source:

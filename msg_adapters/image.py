@@ -39,9 +39,8 @@ def encoding_info(encoding: str, label: str = "image") -> tuple[np.dtype, int]:
     )
 
 
-def image_to_array(msg: Any, source: str = "") -> np.ndarray:
-    """Image -> (H, W) or (H, W, C) array in the message's channel order, native byte order."""
-    w = where(source, msg)
+def _geometry(msg: Any, w: str) -> tuple[np.dtype, int, int, int, int, int, np.ndarray]:
+    """(dtype, channels, height, width, step, row bytes, data buffer) of an Image, or ImageFormatError."""
     dtype, ch = encoding_info(str(msg.encoding), w)
     height, width, step = int(msg.height), int(msg.width), int(msg.step)
     if height <= 0 or width <= 0:
@@ -52,6 +51,12 @@ def image_to_array(msg: Any, source: str = "") -> np.ndarray:
     buf = as_buffer(msg.data)
     if buf.size < step * height:
         raise ImageFormatError(f"{w}: data has {buf.size} bytes, expected step*height = {step * height}")
+    return dtype, ch, height, width, step, row_bytes, buf
+
+
+def image_to_array(msg: Any, source: str = "") -> np.ndarray:
+    """Image -> (H, W) or (H, W, C) array in the message's channel order, native byte order."""
+    dtype, ch, height, width, step, row_bytes, buf = _geometry(msg, where(source, msg))
     rows = buf[: step * height].reshape(height, step)[:, :row_bytes]
     wire = dtype.newbyteorder(">" if msg.is_bigendian else "<")
     arr = np.ascontiguousarray(rows).view(wire).astype(dtype.newbyteorder("="), copy=True)
@@ -59,15 +64,30 @@ def image_to_array(msg: Any, source: str = "") -> np.ndarray:
     return arr[:, :, 0] if ch == 1 else arr
 
 
-def image_to_rgb(msg: Any, source: str = "") -> np.ndarray:
-    """Image (rgb8/bgr8/rgba8/bgra8/mono8/mono16) -> uint8 (H, W, 3) RGB."""
+RGB_SOURCE_ENCODINGS = ("rgb8", "bgr8", "rgba8", "bgra8", "mono8", "mono16")
+
+
+def _check_rgb_encoding(msg: Any, source: str) -> str:
     enc = str(msg.encoding)
-    if enc not in ("rgb8", "bgr8", "rgba8", "bgra8", "mono8", "mono16"):
+    if enc not in RGB_SOURCE_ENCODINGS:
         raise ImageFormatError(
             f"{where(source, msg)}: encoding {enc!r} is not a colour/mono image "
             "(expected rgb8, bgr8, rgba8, bgra8, mono8 or mono16)"
         )
-    arr = image_to_array(msg, source)
+    return enc
+
+
+def check_rgb_image(msg: Any, source: str = "") -> None:
+    """The checks of image_to_rgb without the conversion (encoding, size, step, data length): cheap enough for a
+    subscription callback, so a bad frame is diagnosed even if a newer frame replaces it before it is decoded."""
+    _check_rgb_encoding(msg, source)
+    _geometry(msg, where(source, msg))
+
+
+def image_to_rgb(msg: Any, source: str = "") -> np.ndarray:
+    """Image (rgb8/bgr8/rgba8/bgra8/mono8/mono16) -> uint8 (H, W, 3) RGB."""
+    enc = _check_rgb_encoding(msg, source)
+    arr = image_to_array(msg, source)  # the geometry checks
     if enc == "rgb8":
         return arr
     if enc == "bgr8":

@@ -28,9 +28,20 @@ def joint_state_to_vector(msg: Any, names: Sequence[str], field: str = "position
     if missing:
         raise JointStateError(f"{w}: missing {len(missing)} joints: {missing}")
     out = values[[index[n] for n in names]]
-    bad = [n for n, v in zip(names, out) if not np.isfinite(v)]
+    bad = [n for n, v in zip(names, out, strict=True) if not np.isfinite(v)]
     if bad:
         raise JointStateError(f"{w}: non-finite {field} for joints {bad}")
+    # the other arrays are empty or one value per name (sensor_msgs/JointState); a message whose other
+    # arrays are inconsistent or non-finite for the requested joints comes from a faulty driver: refused whole
+    for other in ("position", "velocity", "effort"):
+        vals = as_float_array(getattr(msg, other)) if other != field else values
+        if other == field or vals.size == 0:
+            continue
+        if vals.size != len(msg_names):
+            raise JointStateError(f"{w}: {len(msg_names)} names but {vals.size} {other} values")
+        bad = [n for n in names if not np.isfinite(vals[index[n]])]
+        if bad:
+            raise JointStateError(f"{w}: non-finite {other} for joints {bad}")
     return out
 
 

@@ -63,3 +63,22 @@ def image_to_fingers(msg: Any, n_fingers: int | None = 5, source: str = "") -> n
     if n_fingers is not None and arr.shape[2] != n_fingers:
         raise ImageFormatError(f"{w}: finger stack has {arr.shape[2]} channels, expected {n_fingers}")
     return np.ascontiguousarray(arr.transpose(2, 0, 1))
+
+
+def hand_latents_to_image(latents: np.ndarray, stamp_ns: int, frame_id: str = "", msg_cls: Any = None, types: Any = None) -> Any:
+    """float32 latents of every hand [hands, C, T, h, w] -> one Image (height hands*T*h, 32FC<C>): both
+    hands of a capture travel together, under its stamp."""
+    z = np.asarray(latents)
+    if z.ndim != 5:
+        raise ImageFormatError(f"hand_latents_to_image: latents must be [hands, C, T, h, w], got shape {z.shape}")
+    n, c, t, h, w = z.shape
+    return latent_to_image(z.transpose(1, 0, 2, 3, 4).reshape(c, n * t, h, w), stamp_ns, frame_id, msg_cls, types)
+
+
+def image_to_hand_latents(msg: Any, hands: int, t_lat: int, source: str = "") -> np.ndarray:
+    """Image from hand_latents_to_image -> float32 [hands, C, T, h, w]; a wrong size names the source."""
+    if hands <= 0 or int(msg.height) % (hands * t_lat) != 0:
+        raise ImageFormatError(f"{where(source, msg)}: height {msg.height} is not {hands} hands x t_lat={t_lat} x h")
+    lat = image_to_latent(msg, hands * t_lat, source)  # [C, hands*T, h, w]
+    c, _, h, w = lat.shape
+    return np.ascontiguousarray(lat.reshape(c, hands, t_lat, h, w).transpose(1, 0, 2, 3, 4))

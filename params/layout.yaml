@@ -55,8 +55,7 @@ topics:
   hand_command_recorded: /hands/joint_command_demo  # demonstration: hand joint command (recorded)
   vision: /dextacwam/vision/{view}
   tactile: /dextacwam/tactile/{hand}
-  tactile_latent: /dextacwam/tactile_latent/{hand}
-  tactile_latent_timing: /dextacwam/tactile_latent/{hand}/timing   # compressor compute per latent
+  tactile_latent: /dextacwam/tactile_latent                     # both hands' latents of one capture, one message
   tactile_latent_request: /dextacwam/tactile_latent/request      # inference asks for fresh latents
   chunk_arms: /dextacwam/action_chunk
   chunk_hands: /dextacwam/action_chunk/hands

@@ -3,6 +3,7 @@
 /**:
   ros__parameters:
     latency_window: 300          # samples per sliding latency window
+    switch_policy: blend         # chunk switches, read by inference_node and executor_node alike: naive | blend | rtc (docs/executor.md §14.5)
 
 # The CPU demo runs the paper's V=3 setting (head camera + 2 tactile hand latents, 864 tokens,
 # params/model_tiny_head.yaml). With a GPU (or more cores): model_config tiny / paper and all three
@@ -44,7 +45,7 @@ inference_node:
     sync_tol_s: 0.034
     max_obs_age_s: 0.8            # the observation's age when inference starts (includes tactile compression)
     scheduler.margin_steps: 4
-    scheduler.safety_factor: 1.25
+    scheduler.percentile: 90.0    # start the next inference from the p90 of the recent obs->chunk latencies + margin_steps
     scheduler.cold_start_latency_s: 1.0
     scheduler.min_replan_period_s: 0.3
 

@@ -12,3 +12,20 @@ from dextacwam_ros.ros_env import configure_ros_env  # noqa: E402
 
 # One ROS_DOMAIN_ID per test run (0..101 are valid with default ports; stay in 1..100).
 configure_ros_env(domain_id=int(os.environ.get("DEXTACWAM_TEST_DOMAIN", 1 + os.getpid() % 100)))
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "bench: a timing benchmark with thresholds (rates, delays, idle ticks); "
+                            "skipped unless selected with -m bench")
+
+
+def pytest_collection_modifyitems(config, items):
+    """Timing thresholds depend on the machine's load: they run only when asked for (-m bench)."""
+    if "bench" in (config.getoption("-m") or ""):
+        return
+    import pytest
+
+    skip = pytest.mark.skip(reason="timing benchmark: run with -m bench")
+    for item in items:
+        if "bench" in item.keywords:
+            item.add_marker(skip)

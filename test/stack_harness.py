@@ -6,7 +6,10 @@ the command topics; it can also publish (bad) inputs onto the stack's input topi
 
 from __future__ import annotations
 
+import json
 import os
+import subprocess
+import sys
 import threading
 import time
 from collections import defaultdict
@@ -57,6 +60,7 @@ class Probe:
         self.commands: list[tuple[float, np.ndarray]] = []
         self.command_stamps: list[int] = []  # the executor's tick times (ns, ROS clock)
         self.targets: dict[str, list[tuple[float, np.ndarray]]] = defaultdict(list)
+        self.target_stamps: dict[str, list[int]] = defaultdict(list)
         self.chunks: list[float] = []
         self.chunk_stamps: list[int] = []
         n = self.node
@@ -73,6 +77,12 @@ class Probe:
         self.thread.start()
 
     def _spin(self) -> None:
+        # the probe stands in for the robot's consumers: at the monitor's real-time priority (stack.NodeSpec),
+        # above normal-priority load, so it does not lose commands from its keep-last queues
+        from dextacwam_ros import stack
+        from dextacwam_ros.core.realtime import set_fifo
+
+        set_fifo(stack.node("monitor_node").process_priority)
         try:
             self.executor.spin()
         except Exception:  # noqa: BLE001 - context shut down at close
@@ -97,6 +107,7 @@ class Probe:
     def _on_target(self, hand: str, msg: Any) -> None:
         with self.lock:
             self.targets[hand].append((time.monotonic(), ma.pose_to_matrix(msg)))
+            self.target_stamps[hand].append(ma.time_to_ns(msg.header.stamp))  # the executor's tick time
 
     def _on_chunk(self, msg: Any) -> None:
         with self.lock:
@@ -168,6 +179,55 @@ def model_ready(probe: Probe) -> Callable[[], bool]:
         return False
 
     return pred
+
+
+def on_tick_grid(stamps_ns: list[int], period_ns: int) -> bool:
+    """The executor stamps each command with its tick time on a drift-free grid: stamps strictly
+    increase and every difference is a whole number of periods (a missed tick leaves a gap)."""
+    return all(b > a and (b - a) % period_ns == 0 for a, b in zip(stamps_ns, stamps_ns[1:], strict=False))
+
+
+def run_demo(tmp: Path) -> tuple[dict[str, Any], Path, str, str]:
+    """The README's main command on the demo bag: (report, output bag, bring-up stdout, node logs)."""
+    report, record = tmp / "report.json", tmp / "commands"
+    cmd = [sys.executable, "-m", "dextacwam_ros.bringup", "--bag", str(DEMO_BAG), "--report", str(report),
+           "--record", str(record), "--log-dir", str(tmp / "logs"), "--domain-id", os.environ["ROS_DOMAIN_ID"]]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    logs = "\n".join(f"--- {p.name}\n{p.read_text()[-1500:]}" for p in sorted((tmp / "logs").glob("*.log")))
+    assert r.returncode == 0, f"bringup failed ({r.returncode}):\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}\n{logs}"
+    return json.loads(report.read_text()), record, r.stdout, logs
+
+
+def header_stamps(bag_path: Path, topic: str) -> list[int]:
+    """header.stamp of every message on a topic of a bag, in log order."""
+    from dextacwam_ros.bagio import open_bag
+
+    with open_bag(bag_path) as bag:
+        return [ma.stamp_ns(m.decode()) for m in bag.messages([topic])]
+
+
+def replay_start_ns(log_dir: Path, timeout_s: float = 60.0) -> int:
+    """The replay-clock time at which the bag's first message was due, from bag_replay's logged restamp rule
+    (a recorded time t seconds into the bag is stamped start + t * 1e9 at rate 1)."""
+    import re
+
+    deadline = time.monotonic() + timeout_s
+    while True:
+        path = log_dir / "bag_replay.log"
+        m = re.search(r"loop 0: header\.stamp = (\d+) \+ \(original - (\d+)", path.read_text() if path.exists() else "")
+        if m:
+            return int(m.group(1))
+        if time.monotonic() > deadline:
+            raise AssertionError("bag_replay did not log its restamp rule")
+        time.sleep(0.2)
+
+
+def record_figures(name: str, figures: dict[str, Any]) -> None:
+    """Print a timing benchmark's figures and keep them in out/bench_timing/<name>.json."""
+    print(f"{name}: {json.dumps(figures, sort_keys=True)}")
+    out = ROOT / "out" / "bench_timing"
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"{name}.json").write_text(json.dumps({**figures, "load_avg": os.getloadavg()}, indent=1), encoding="utf-8")
 
 
 def rewrite_bag(src: Path, dst: Path, edit: Callable[[str, float, Any], Any]) -> None:

@@ -7,12 +7,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mcap.writer import Writer
 
 import msg_adapters as ma
 from dextacwam_ros.bagio import (
-    BagCorruptError, BagFormatError, BagNotFoundError, BagWriteError, BagWriter, open_bag,
+    BagCorruptError,
+    BagFormatError,
+    BagNotFoundError,
+    BagWriteError,
+    BagWriter,
+    open_bag,
 )
-from dextacwam_ros.bagio.mcap_writer import McapFileWriter
 from dextacwam_ros.layout import load_layout
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -28,7 +33,7 @@ def test_demo_bag_topics_counts_order_and_metadata():
         n = int(bag.custom_data["n_frames"])
         assert bag.custom_data["task"] in ("handover", "wipe")
         assert topics[lay.topic("joint_states")].msgtype == "sensor_msgs/msg/JointState"
-        for (h, f), t in lay.tactile_topics().items():
+        for (_h, _f), t in lay.tactile_topics().items():
             assert topics[t].count == n, t
         assert {topics[t].count for t in topics} == {n}
         assert abs(bag.duration_ns / 1e9 - n / lay.rate_hz) < 0.1
@@ -121,7 +126,7 @@ def test_bag_writer_output_is_readable_by_rosbags(tmp_path):
         assert {c.topic: c.msgtype for c in r.connections} == {
             "/forces": "std_msgs/msg/Float32MultiArray", "/raw": "std_msgs/msg/Header"}
         assert r.ros_distro == "kilted"
-        for c, t, raw in r.messages():
+        for c, _t, raw in r.messages():
             TS.deserialize_cdr(raw, c.msgtype)
 
 
@@ -141,21 +146,21 @@ def test_writer_errors(tmp_path):
 
 def test_unknown_types_are_listed_and_skipped(tmp_path):
     path = tmp_path / "mixed.mcap"
-    w = McapFileWriter(path)
-    sid = w.add_schema("acme/msg/Gizmo", "jsonschema", b'{"type": "object"}')
-    cid_json = w.add_channel("/gizmo", sid, "json")
-    sid2 = w.add_schema("std_msgs/msg/Header", "ros2msg", TS.generate_msgdef("std_msgs/msg/Header", ros_version=2)[0].encode())
-    cid_hdr = w.add_channel("/header", sid2, "cdr")
-    sid3 = w.add_schema("acme/msg/Blob", "ros2msg", b"uint8[ data\n")  # does not parse
-    cid_bad = w.add_channel("/blob", sid3, "cdr")
-    sid4 = w.add_schema("acme/msg/Outer", "ros2msg", b"acme/Missing inner\n")  # nested type not embedded
-    cid_missing = w.add_channel("/outer", sid4, "cdr")
-    for k in range(3):
-        w.add_message(cid_json, k, b'{"x": 1}')
-        w.add_message(cid_hdr, k, TS.serialize_cdr(ma.make_header(k, "f", TS), "std_msgs/msg/Header"))
-        w.add_message(cid_bad, k, b"\x00\x01\x00\x00")
-        w.add_message(cid_missing, k, b"\x00\x01\x00\x00")
-    w.finish()
+    with open(path, "wb") as fh:
+        w = Writer(fh)
+        w.start("ros2", "test")
+        cid_json = w.register_channel("/gizmo", "json", w.register_schema("acme/msg/Gizmo", "jsonschema", b'{"type": "object"}'))
+        hdr_def = TS.generate_msgdef("std_msgs/msg/Header", ros_version=2)[0].encode()
+        cid_hdr = w.register_channel("/header", "cdr", w.register_schema("std_msgs/msg/Header", "ros2msg", hdr_def))
+        cid_bad = w.register_channel("/blob", "cdr", w.register_schema("acme/msg/Blob", "ros2msg", b"uint8[ data\n"))  # does not parse
+        cid_missing = w.register_channel(  # nested type not embedded
+            "/outer", "cdr", w.register_schema("acme/msg/Outer", "ros2msg", b"acme/Missing inner\n"))
+        for k in range(3):
+            w.add_message(cid_json, k, b'{"x": 1}', k)
+            w.add_message(cid_hdr, k, TS.serialize_cdr(ma.make_header(k, "f", TS), "std_msgs/msg/Header"), k)
+            w.add_message(cid_bad, k, b"\x00\x01\x00\x00", k)
+            w.add_message(cid_missing, k, b"\x00\x01\x00\x00", k)
+        w.finish()
     with open_bag(path) as bag:
         assert set(bag.topics()) == {"/gizmo", "/header", "/blob", "/outer"}
         assert set(bag.unknown_topics) == {"/gizmo", "/blob", "/outer"}
@@ -175,6 +180,8 @@ def _copy_demo_mcap(tmp_path: Path) -> Path:
 @pytest.mark.parametrize("keep,data_intact", [(0.5, False), (0.999, True), (20, False)])
 def test_truncated_mcap_names_file_and_offset(tmp_path, keep, data_intact):
     path = _copy_demo_mcap(tmp_path)
+    with open_bag(path) as bag:
+        total = bag.message_count  # of the intact file
     data = path.read_bytes()
     n = int(len(data) * keep) if keep < 1 else keep
     path.write_bytes(data[:n])
@@ -185,14 +192,15 @@ def test_truncated_mcap_names_file_and_offset(tmp_path, keep, data_intact):
         assert bag.defects and bag.defects[0].offset == ei.value.offset
         got = sum(1 for _ in bag.messages())
         assert got == bag.message_count
-        assert (got == 8700) == data_intact  # cut in the summary only: every chunk is still there
+        assert (got == total) == data_intact  # cut in the summary only: every chunk is still there
 
 
 def test_corrupted_chunk_is_reported_with_offset(tmp_path):
     path = _copy_demo_mcap(tmp_path)
     data = bytearray(path.read_bytes())
     with open_bag(path) as bag:
-        off = bag.sources[0]._chunk_indexes[1].chunk_start_offset  # second chunk
+        off = bag.sources[0].chunk_indexes[1].chunk_start_offset  # second chunk
+        first = [(m.topic, m.log_time_ns, m.rawdata) for m in bag.messages()]
     for i in range(off + 200, off + 260):
         data[i] ^= 0x5A
     path.write_bytes(bytes(data))
@@ -200,9 +208,10 @@ def test_corrupted_chunk_is_reported_with_offset(tmp_path):
         with pytest.raises(BagCorruptError, match=rf"corrupted Chunk record .* at byte offset {off}"):
             for _ in bag.messages():
                 pass
-    with open_bag(path, recover=True) as bag:  # skips the damaged chunk, reads the others
-        n = sum(1 for _ in bag.messages())
-        assert 0 < n < 8700 and [d.offset for d in bag.defects] == [off]
+    with open_bag(path, recover=True) as bag:  # reads what is stored before the damaged chunk
+        got = [(m.topic, m.log_time_ns, m.rawdata) for m in bag.messages()]
+        assert 0 < len(got) < len(first) and [d.offset for d in bag.defects] == [off]
+        assert got == first[:len(got)]
 
 
 def test_not_a_bag_and_bad_metadata(tmp_path):
@@ -248,7 +257,7 @@ def test_messages_come_out_in_log_time_order_across_overlapping_chunks(tmp_path)
         for t in times:
             w.write("/h", ma.make_header(int(t), "f", TS), int(t))
     with open_bag(tmp_path / "shuffled") as bag:
-        assert len(bag.sources[0]._chunk_indexes) > 10
+        assert len(bag.sources[0].chunk_indexes) > 10
         got = [m.log_time_ns for m in bag.messages()]
         assert got == sorted(times)
         assert [ma.time_to_ns(m.decode().stamp) for m in bag.messages()] == got
@@ -268,3 +277,65 @@ def test_flushed_but_unclosed_bag_is_recoverable(tmp_path):
     w.close()
     with open_bag(tmp_path / "crash") as bag:
         assert bag.message_count == 11
+
+
+@pytest.mark.parametrize("plugin", ["MCAP", "SQLITE3"])
+def test_file_compressed_rosbags_bag_reads(tmp_path, plugin):
+    from rosbags.rosbag2 import StoragePlugin
+    from rosbags.rosbag2 import Writer as RosbagsWriter
+    from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
+
+    path = tmp_path / f"zstd_{plugin.lower()}"
+    w = RosbagsWriter(path, version=9, storage_plugin=StoragePlugin[plugin])
+    w.set_compression(CompressionMode.FILE, CompressionFormat.ZSTD)  # the whole storage file is one zstd stream
+    with w:
+        c = w.add_connection("/joint_states", "sensor_msgs/msg/JointState", typestore=TS)
+        for k in range(6):
+            w.write(c, 100 + k, TS.serialize_cdr(ma.vector_to_joint_state(["a"], [0.5 * k], k, types=TS), "sensor_msgs/msg/JointState"))
+    stored = next(path.glob("*.zstd"))
+    with open_bag(path) as bag:
+        assert bag.info["compression_mode"] == "file"
+        assert [s.path for s in bag.sources] == [stored]  # named as stored, read from a decompressed copy
+        assert {t: (i.msgtype, i.count) for t, i in bag.topics().items()} == {"/joint_states": ("sensor_msgs/msg/JointState", 6)}
+        assert [ma.joint_state_to_vector(m.decode(), ["a"])[0] for m in bag.messages()] == [0.5 * k for k in range(6)]
+        tmp = bag._tmp.name
+    assert not Path(tmp).exists()  # the decompressed copy goes with the reader
+    data = stored.read_bytes()
+    stored.write_bytes(data[: len(data) // 2])
+    with pytest.raises(BagCorruptError, match=rf"{stored.name}: zstd stream ends inside a frame .* at byte offset \d+"):
+        open_bag(path)
+
+
+def _bag_with_schema(path: Path, msgtype: str, schema: bytes, msgs: list[bytes]) -> None:
+    with open(path, "wb") as fh:
+        w = Writer(fh)
+        w.start("ros2", "test")
+        cid = w.register_channel("/t", "cdr", w.register_schema(msgtype, "ros2msg", schema))
+        for k, data in enumerate(msgs):
+            w.add_message(cid, k, data, k)
+        w.finish()
+
+
+def test_broken_embedded_definition_of_a_known_type_falls_back_to_the_installed_one(tmp_path):
+    from dextacwam_ros.bagio import BagSchemaWarning
+
+    js = [bytes(TS.serialize_cdr(ma.vector_to_joint_state(["a", "b"], [k, 2.0 * k], k, types=TS), "sensor_msgs/msg/JointState"))
+          for k in range(4)]
+    full = TS.generate_msgdef("sensor_msgs/msg/JointState", ros_version=2)[0]
+    # does not parse / parses but lost its last fields (decodes 'name' only, then the bytes do not match)
+    unparsable = full.replace("float64[] position", "float64[ position")
+    truncated = full.replace("float64[] position\nfloat64[] velocity\nfloat64[] effort\n", "")
+    assert truncated != full
+    for label, schema in (("unparsable", unparsable), ("truncated", truncated)):
+        path = tmp_path / f"{label}.mcap"
+        _bag_with_schema(path, "sensor_msgs/msg/JointState", schema.encode(), js)
+        with pytest.warns(BagSchemaWarning, match=rf"{path.name}: /t \(sensor_msgs/msg/JointState\)"), open_bag(path) as bag:
+            assert not bag.unknown_topics
+            got = [ma.joint_state_to_vector(m.decode(), ["a", "b"]).tolist() for m in bag.messages()]
+            assert got == [[k, 2.0 * k] for k in range(4)]
+            assert "/t" in bag.stats["schema_fallbacks"]
+            assert bag.stats["fallback_decoded"] == ({"/t": 4} if label == "truncated" else {})
+    path = tmp_path / "unknown.mcap"  # the same damage on a type the stack does not know stays an error
+    _bag_with_schema(path, "acme/msg/Thing", b"float64[ x\n", js)
+    with open_bag(path) as bag:
+        assert "/t" in bag.unknown_topics and not list(bag.messages())

@@ -94,7 +94,7 @@ def test_each_node_starts_via_ros2_run_resolution_and_stops_cleanly_on_sigint(wo
         for p in procs.values():
             os.killpg(p.pid, signal.SIGINT)
         t0 = time.monotonic()
-        for exe, p in procs.items():
+        for _exe, p in procs.items():
             p.wait(timeout=max(0.1, 5.0 - (time.monotonic() - t0)))
         for t in readers:
             t.join(timeout=2.0)

@@ -12,14 +12,13 @@ import numpy as np
 import pytest
 import torch
 from safetensors.torch import save_file
+from upstream_files import UPSTREAM
 
 from dextacwam_ros.convert import ConvertError, keymaps
 from dextacwam_ros.convert.cli import check_keys, convert, main
 from dextacwam_ros.convert.sources import read_stats_json, read_weights_only
 from dextacwam_ros.layout import load_layout
 from dextacwam_ros.model import ChunkPredictor, Observation, build_model, load_checkpoint, load_model_config, save_checkpoint
-
-from upstream_files import UPSTREAM
 
 
 def _json(name: str) -> Path:

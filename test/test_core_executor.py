@@ -134,7 +134,7 @@ def test_blend_never_jumps_across_a_chunk_switch_with_a_big_discontinuity() -> N
     cmds += [ex.tick(k * P) for k in range(20, 60)]
     statuses = [c.status for c in cmds]
     assert ExecStatus.BLENDING in statuses
-    for a, b in zip(cmds, cmds[1:]):
+    for a, b in zip(cmds, cmds[1:], strict=False):
         for h in HANDS:
             assert np.linalg.norm(b.T_ee[h][:3, 3] - a.T_ee[h][:3, 3]) <= p.max_trans_m_per_tick + 1e-9
             ang = float(se3.rotation_angle(a.T_ee[h][:3, :3].T @ b.T_ee[h][:3, :3]))
@@ -166,7 +166,7 @@ def test_blend_interpolates_from_the_old_chunk_to_the_new_one() -> None:
         assert c.hand_q[0] == pytest.approx((1 - c.blend_alpha) * q_old + c.blend_alpha * q_new)
         xs.append(c.T_left[0, 3])
     assert alphas == [0.25, 0.5, 0.75, 1.0, 1.0, 1.0]
-    assert all(b > a for a, b in zip(xs, xs[1:]))
+    assert all(b > a for a, b in zip(xs, xs[1:], strict=False))
 
 
 def _bad_chunks(t0: int) -> dict[str, tuple[Chunk, int]]:
@@ -388,5 +388,5 @@ def test_no_rollback_at_chunk_switches_when_chunks_agree() -> None:
             xs.append(cmd.T_left[0, 3])
             errs.append(abs(cmd.T_left[0, 3] - x_at(now)))
     assert len(xs) > 250 and ex.counters["blends"] >= 18
-    assert all(b >= a for a, b in zip(xs, xs[1:]))
+    assert all(b >= a for a, b in zip(xs, xs[1:], strict=False))
     assert max(errs) <= v_m_s * P / 1e9 / 2 + 1e-9  # within half a step of "now"

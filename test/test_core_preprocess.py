@@ -59,7 +59,7 @@ def test_state_vector_follows_the_layout_order() -> None:
     T_r = se3.make_pose(np.eye(3), np.array([-0.4, 0.5, 0.6]))
     s = state_vector(q, T_l, T_r, LAY)
     assert s.shape == (LAY.state.width,)
-    by_name = dict(zip(names, pos))
+    by_name = dict(zip(names, pos, strict=True))
     assert np.array_equal(s[LAY.state.slice("left_arm_joints")], [by_name[n] for n in LAY.joints["left_arm"]])
     assert np.array_equal(s[LAY.state.slice("right_hand_joints")], [by_name[n] for n in LAY.joints["right_hand"]])
     assert np.array_equal(s[LAY.state.slice("left_ee_pose")], T_l.reshape(-1))  # row-major 4x4

@@ -46,7 +46,7 @@ def test_async_removes_the_idle_time_of_the_synchronous_client() -> None:
 
 
 def test_cold_start_uses_the_configured_estimate_until_measured() -> None:
-    s = InferenceScheduler(LAY, SchedulerParams(cold_start_latency_s=0.8, min_samples=3, safety_factor=1.25))
+    s = InferenceScheduler(LAY, SchedulerParams(cold_start_latency_s=0.8, min_samples=3, percentile=95.0, safety_factor=1.25))
     assert not s.calibrated and s.latency_estimate_ns() == 800_000_000
     s.record_latency(20.0)  # a fast first sample must not make the scheduler start too late
     s.record_latency(25.0)

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dextacwam_ros.core.sync import HandAssembler, LatestSlot, StampBuffer
+from dextacwam_ros.core.mailbox import Mailbox
+from dextacwam_ros.core.sync import HandAssembler, StampBuffer
 from dextacwam_ros.layout import load_layout
 
 P = 33_333_333
@@ -56,9 +57,16 @@ def test_hand_assembler_needs_every_finger_within_one_frame_period() -> None:
     assert not r.ok and r.reason == "NO_DATA"
 
 
-def test_latest_slot_drops_and_counts_frames_not_taken_in_time() -> None:
-    s: LatestSlot[int] = LatestSlot()
+def test_mailbox_keeps_the_newest_item_per_key_and_counts_what_it_superseded() -> None:
+    box = Mailbox(["head", "wrist"])
     for i in range(4):
-        s.put(i)
-    assert s.take() == 3 and s.take() is None
-    assert s.dropped == 3 and s.puts == 4
+        assert box.put("head", i) == (i == 0)
+    box.put("wrist", "w")
+    assert box.take(timeout_s=0.0) == [("head", 3), ("wrist", "w")] and box.take(timeout_s=0.0) == []
+    assert box.pushed_out == {"head": 3, "wrist": 0} and box.received == {"head": 4, "wrist": 1}
+    deep = Mailbox({"chunk": 3})
+    for i in range(5):
+        deep.put("chunk", i)
+    assert deep.take(timeout_s=0.0) == [("chunk", 2), ("chunk", 3), ("chunk", 4)] and deep.pushed_out["chunk"] == 2
+    box.close()
+    assert box.closed and box.take(timeout_s=5.0) == []  # closed: no wait

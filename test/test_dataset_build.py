@@ -31,10 +31,11 @@ from dextacwam_ros.dataset import (
     window_anchors,
 )
 from dextacwam_ros.dataset.__main__ import main as cli_main
-from dextacwam_ros.dataset.errors import LatentCacheError
+from dextacwam_ros.dataset.errors import BuildConfigError, LatentCacheError
 from dextacwam_ros.dataset.latents import compute_latents, load_latents
 from dextacwam_ros.dataset.split import split_bags
 from dextacwam_ros.layout import layout_from_dict, load_layout
+from dextacwam_ros.model import NormStats
 from dextacwam_ros.recorder import make_test_bag
 from dextacwam_ros.recorder.scenario import Episode, draw_params
 
@@ -283,6 +284,32 @@ def test_stats_floor_quantiles_and_train_only(built, store):
         w.actions_norm, (w.chunk.actions - st.action.q01) / (st.action.q99 - st.action.q01 + 1e-6) * 2 - 1, atol=1e-5
     )
     assert set(st.norm_arrays()) == {"state_q01", "state_q99", "action_q01", "action_q99"}
+    # per chunk step: the same rows, one percentile pair per (step, dim); step 0 sits one tick from the anchor
+    step = st["action_step"]
+    assert step.n == len(train) * (N - 54) and step.q01.shape == (54 * 226,)
+    per_step = chunks.reshape(-1, 54, 226)
+    np.testing.assert_allclose(step.q99_raw.reshape(54, 226), np.percentile(per_step, 99, axis=0), atol=1e-9)
+    arr = st.norm_arrays(per_step=True)
+    assert arr["chunk_q01"].shape == arr["chunk_q99"].shape == (54, 226)
+    pos = LAY.action.slice("left_rel_pose")
+    spread = arr["chunk_q99"][:, pos] - arr["chunk_q01"][:, pos]
+    assert spread[0, :3].max() < spread[-1, :3].max()  # rel9 xyz: step 0 narrower than step 53
+    assert store.action_norm == "per_dim" and set(store.norm_arrays()) == set(st.norm_arrays())
+
+
+def test_per_step_dataset_normalises_chunks_per_step(built, tmp_path):
+    ps = DatasetStore(built[0])
+    ps.manifest["params"]["action_norm"] = "per_step"
+    assert ps.action_norm == "per_step" and set(ps.norm_arrays()) >= {"chunk_q01", "chunk_q99"}
+    stats = NormStats.from_arrays(ps.norm_arrays())
+    w = ps.episodes_of("train")[0].window(3)
+    np.testing.assert_allclose(w.actions_norm, stats.normalize_chunk(w.chunk.actions), atol=1e-5)
+    np.testing.assert_allclose(stats.denormalize_chunk(w.actions_norm), w.chunk.actions, atol=1e-5)
+    # the state token stays per dimension
+    np.testing.assert_allclose(stats.normalize_action(w.chunk.actions[:1]),
+                               ps.stats.action.to_unit(w.chunk.actions[:1]), atol=1e-6)
+    with pytest.raises(BuildConfigError, match="action_norm"):
+        BuildParams(action_norm="per_frame").resolved(LAY)
 
 
 def test_split_is_by_episode_recorded_and_deterministic(built, store):

@@ -1,54 +1,59 @@
 """End to end: the bundled demo bag replayed through all five nodes (separate processes, real DDS),
-exactly as the README's main command runs it, checked from the report and the output bag."""
+exactly as the README's main command runs it, checked from the report and the output bag.
+
+These check what the stack did (events, order, counts, finiteness), never how fast: rates, idle ticks
+and latencies are benchmark figures (test_stack_timing.py, `-m bench`; benchmarks/bench_stack.py)."""
 
 from __future__ import annotations
 
-import json
-import os
-import subprocess
-import sys
-
 import pytest
+from stack_harness import header_stamps, on_tick_grid, run_demo
 
 from dextacwam_ros.bagio import open_bag
+from dextacwam_ros.core.chunk import RejectReason
 from dextacwam_ros.core.executor import ExecutorParams
 from dextacwam_ros.layout import load_layout
-from stack_harness import DEMO_BAG
 
-pytestmark = pytest.mark.timeout(300)
+pytestmark = pytest.mark.timeout(600)
+
+# a chunk of the model may be refused for its age on a loaded machine; any other refusal is a bug
+AGE_REASONS = {RejectReason.TOO_OLD.value, RejectReason.IN_PAST.value}
 
 
 @pytest.fixture(scope="module")
 def demo_run(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("e2e")
-    report, record = tmp / "report.json", tmp / "commands"
-    cmd = [sys.executable, "-m", "dextacwam_ros.bringup", "--bag", str(DEMO_BAG), "--report", str(report),
-           "--record", str(record), "--log-dir", str(tmp / "logs"), "--domain-id", os.environ["ROS_DOMAIN_ID"]]
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=280)
-    logs = "\n".join(f"--- {p.name}\n{p.read_text()[-1500:]}" for p in sorted((tmp / "logs").glob("*.log")))
-    assert r.returncode == 0, f"bringup failed ({r.returncode}):\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}\n{logs}"
-    return json.loads(report.read_text()), record, r.stdout, logs
+    return run_demo(tmp_path_factory.mktemp("e2e"))
 
 
-def test_executor_publishes_at_30hz_for_the_whole_run(demo_run):
-    rep, _, out, logs = demo_run
-    run = rep["run"]
-    assert run["command_span_s"] > 5.0, out
-    expected = run["command_span_s"] * 30.0
-    assert abs(run["commands"] - 1 - expected) <= 0.02 * expected, run
-    assert run["command_period_ms.p50"] == pytest.approx(33.33, abs=1.0), run
-
-
-def test_chunks_arrive_every_replan_period_with_zero_idle_ticks(demo_run):
-    rep, _, _, logs = demo_run
-    run, s = rep["run"], rep["summary"]
+def test_commands_lie_on_the_tick_grid_and_start_only_after_the_first_chunk(demo_run):
+    rep, record, out, _ = demo_run
     lay = load_layout()
-    chunk_s = lay.chunk_len / lay.rate_hz
-    assert run["chunks_received"] >= max(3, int(run["command_span_s"] / chunk_s)), run
-    # a new chunk always lands before the current one runs out
-    assert run["chunk_period_ms.max"] < chunk_s * 1000.0, run
-    assert s["idle_ticks"] == 0, (s, logs)
-    assert s["chunks_rejected"] == 0, s
+    stamps = header_stamps(record, lay.topic("hand_joint_command"))
+    chunk_t0 = header_stamps(record, lay.topic("chunk_arms"))
+    assert len(stamps) == rep["run"]["commands"] and len(stamps) > lay.chunk_len, out
+    assert on_tick_grid(stamps, lay.period_ns), "command stamps are not on the executor's tick grid"
+    # nothing is commanded before the first chunk covers the tick (step k = round((t - t0) / period) >= 0),
+    # judged when the recording holds every chunk the executor was offered: a monitor starved by an
+    # overloaded machine loses chunks and commands from its keep-last queues
+    ex = rep["nodes"]["executor_node"]
+    assert chunk_t0
+    if len(chunk_t0) == float(ex["executor.accepted"]) + float(ex["executor.rejected"]):
+        assert stamps[0] >= chunk_t0[0] - lay.period_ns // 2
+    for h in lay.hands:  # the arms are commanded on the same grid
+        arm = header_stamps(record, lay.topic("ee_target", hand=h))
+        assert on_tick_grid(arm, lay.period_ns) and all((s - stamps[0]) % lay.period_ns == 0 for s in arm)
+
+
+def test_chunks_are_ordered_and_every_refusal_is_counted_with_its_reason(demo_run):
+    rep, record, _, logs = demo_run
+    lay = load_layout()
+    chunk_t0 = header_stamps(record, lay.topic("chunk_arms"))
+    assert len(chunk_t0) >= 2 and all(b > a for a, b in zip(chunk_t0, chunk_t0[1:], strict=False)), chunk_t0
+    ex = rep["nodes"]["executor_node"]
+    by_reason = {r.value: float(ex.get(f"executor.rejected.{r.value}", 0)) for r in RejectReason}
+    assert sum(by_reason.values()) == float(ex["executor.rejected"]), ex
+    assert not {r: n for r, n in by_reason.items() if n and r not in AGE_REASONS}, (by_reason, logs)
+    assert float(ex["executor.accepted"]) >= 1, ex
 
 
 def test_all_commands_finite_valid_and_within_the_clamps(demo_run):

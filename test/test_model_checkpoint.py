@@ -145,7 +145,8 @@ def test_embedded_config_that_disagrees_with_the_tensors_is_refused(micro, tmp_p
 
     bad = tmp_path / "bad.safetensors"
     _rewrite(path, bad, edit)
-    with pytest.raises(CheckpointError, match=r"\d+ mis-shaped .*'action_expert.blocks.0.attn1.to_q.weight: file \[256, 256\] vs model \[240, 240\]'"):
+    with pytest.raises(CheckpointError,
+                       match=r"\d+ mis-shaped .*'action_expert.blocks.0.attn1.to_q.weight: file \[256, 256\] vs model \[240, 240\]'"):
         load_checkpoint(bad)
 
 
@@ -172,6 +173,37 @@ def test_norm_stats_maths_and_validation(tmp_path):
         stats.denormalize_action(np.zeros((54, 3)))
     with pytest.raises(NormStatsError, match="do not match the model"):
         save_checkpoint(tmp_path / "x.safetensors", build_model(cfg), NormStats.identity(45, 68))
+
+
+def test_per_step_chunk_stats_round_trip_and_validation(tmp_path):
+    cfg = load_model_config("micro")
+    base = _stats(cfg)
+    rng = np.random.default_rng(2)
+    H, A = 54, cfg.action_dim
+    lo = rng.normal(size=(H, A))
+    hi = lo + rng.uniform(0.01, 2.0, size=(H, A))
+    stats = NormStats(base.state_q01, base.state_q99, base.action_q01, base.action_q99, lo, hi)
+    assert stats.per_step and not base.per_step
+    x = rng.normal(size=(3, H, A))
+    np.testing.assert_allclose(stats.denormalize_chunk(stats.normalize_chunk(x)), x, atol=1e-5)
+    np.testing.assert_allclose(stats.normalize_chunk(lo), -1, atol=1e-5)  # row k uses step k's percentiles
+    np.testing.assert_allclose(stats.normalize_chunk(hi), 1, atol=1e-3)  # the 1e-6 guard over a 0.01 spread
+    np.testing.assert_allclose(base.normalize_chunk(x), base.normalize_action(x))  # per-dim stats: the same maths
+    # the checkpoint carries the table, and the loader gives it back
+    m = build_model(cfg)
+    save_checkpoint(tmp_path / "m.safetensors", m, stats)
+    _, back, _ = load_checkpoint(tmp_path / "m.safetensors")
+    assert back is not None and back.per_step
+    np.testing.assert_array_equal(back.chunk_q99, hi)
+    with pytest.raises(NormStatsError, match=r"per-step stats need \[\.\.\., 54, "):
+        stats.normalize_chunk(x[:, :10])
+    with pytest.raises(NormStatsError, match="give both chunk_q01 and chunk_q99"):
+        NormStats(base.state_q01, base.state_q99, base.action_q01, base.action_q99, lo)
+    with pytest.raises(NormStatsError, match=r"chunk_q01: shape \[54, 3\]"):
+        NormStats(base.state_q01, base.state_q99, base.action_q01, base.action_q99, lo[:, :3], hi[:, :3])
+    with pytest.raises(NormStatsError, match=r"chunk: q99 < q01 at \[step, dim\] \[\[0, 0\]\]"):
+        NormStats(base.state_q01, base.state_q99, base.action_q01, base.action_q99, lo, np.where(
+            np.arange(H * A).reshape(H, A) == 0, lo - 1, hi))
 
 
 def test_vae_loads_from_local_upstream_weights(micro, tmp_path):

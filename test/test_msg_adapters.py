@@ -79,15 +79,20 @@ def test_image_errors_are_specific():
     with pytest.raises(ma.ImageFormatError, match=r"'/cameras/head/image_raw': step 1000 < width\*3 \(1920\)"):
         ma.image_to_array(msg, "/cameras/head/image_raw")
     msg.step = 1920
+    ma.check_rgb_image(msg, "/cam")  # a good frame passes the callback-side check
     msg.data = msg.data[:-1]
     with pytest.raises(ma.ImageFormatError, match="data has 7679 bytes, expected step\\*height = 7680"):
         ma.image_to_array(msg, "/cam")
+    with pytest.raises(ma.ImageFormatError, match="'/cam': data has 7679 bytes"):
+        ma.check_rgb_image(msg, "/cam")
     msg.encoding = "yuv422_weird"
     with pytest.raises(ma.ImageFormatError, match="unsupported encoding 'yuv422_weird'"):
         ma.image_to_array(msg, "/cam")
     msg.encoding = "32FC1"
     with pytest.raises(ma.ImageFormatError, match="not a colour/mono image"):
         ma.image_to_rgb(msg, "/cam")
+    with pytest.raises(ma.ImageFormatError, match="not a colour/mono image"):
+        ma.check_rgb_image(msg, "/cam")
     msg.height = 0
     with pytest.raises(ma.ImageFormatError, match="empty image"):
         ma.image_to_array(msg, "/cam")

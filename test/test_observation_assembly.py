@@ -1,8 +1,7 @@
 import numpy as np
 import pytest
 
-from dextacwam_ros.core.observation import (
-    ObservationIncomplete, check_fresh, match_within, newest_pair, require_finite)
+from dextacwam_ros.core.observation import ObservationIncomplete, check_fresh, match_within, newest_pair, require_finite
 from dextacwam_ros.core.sync import StampBuffer
 
 MS = 1_000_000

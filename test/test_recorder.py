@@ -33,8 +33,8 @@ def test_same_seed_gives_byte_identical_payloads(tmp_path):
     with open_bag(a) as ra, open_bag(b) as rb, open_bag(c) as rc:
         ma_, mb, mc = list(ra.messages()), list(rb.messages()), list(rc.messages())
     assert len(ma_) == len(mb) == len(mc) > 0
-    assert all(x.topic == y.topic and x.log_time_ns == y.log_time_ns and x.rawdata == y.rawdata for x, y in zip(ma_, mb))
-    assert sum(x.rawdata != z.rawdata for x, z in zip(ma_, mc)) > len(ma_) // 4  # another seed, another episode
+    assert all(x.topic == y.topic and x.log_time_ns == y.log_time_ns and x.rawdata == y.rawdata for x, y in zip(ma_, mb, strict=True))
+    assert sum(x.rawdata != z.rawdata for x, z in zip(ma_, mc, strict=True)) > len(ma_) // 4  # another seed, another episode
 
 
 def test_topics_types_rates_and_one_stamp_per_frame(handover_bag):
@@ -75,17 +75,17 @@ def test_tactile_is_undeformed_in_free_space_and_deformed_at_the_contact(handove
                 wr = [m.decode().wrench.force for m in bag.messages([LAY.topic("fingertip_wrench", hand=hand, finger=finger)])]
                 touching = np.array([abs(f.z) > 0 for f in wr])
                 assert 0 < touching.sum() < len(touching), (hand, finger)
-                free = [im for im, t in zip(imgs, touching) if not t]
+                free = [im for im, t in zip(imgs, touching, strict=False) if not t]
                 # undeformed: every free-space frame is the reference up to the +-1 LED flicker ...
                 assert all(np.abs(im.astype(int) - free[0]).max() <= 2 for im in free)
                 # ... and the sensor is live: never more than 3 bit-identical frames in a row
                 run = longest = 1
-                for a, b in zip(free, free[1:]):
+                for a, b in zip(free, free[1:], strict=False):
                     run = run + 1 if np.array_equal(a, b) else 1
                     longest = max(longest, run)
                 assert longest <= 3, longest
                 u, v = params["contact_uv"][LAY.finger_index(hand, finger)]
-                for im, t in zip(imgs, touching):
+                for im, t in zip(imgs, touching, strict=False):
                     if t:
                         diff = np.abs(im.astype(int) - free[0]).astype(float)
                         assert diff.mean() > 0.5

@@ -10,7 +10,15 @@ from dextacwam_ros.bagio import open_bag
 from dextacwam_ros.layout import load_layout
 from dextacwam_ros.recorder import make_test_bag
 from dextacwam_ros.replay import (
-    Player, ReplayConfig, ReplayConfigError, has_leading_header, make_timeline, parse_remap, qos_for, read_stamp_ns,
+    Player,
+    ReplayConfig,
+    ReplayConfigError,
+    ReplayMessageError,
+    has_leading_header,
+    make_timeline,
+    parse_remap,
+    qos_for,
+    read_stamp_ns,
     with_stamp_ns,
 )
 
@@ -102,7 +110,7 @@ def test_player_publishes_everything_in_order_with_shared_frame_stamps(short_bag
     assert stats.count == len(recorded) and player.loops_done == 1
     tl = player.timeline
     by_frame: dict[int, set[int]] = {}
-    for (topic, data), m in zip(out, recorded):
+    for (_topic, data), m in zip(out, recorded, strict=True):
         orig = ma.stamp_ns(m.decode())
         assert read_stamp_ns(data) == tl.replay_ns(orig, 0)
         by_frame.setdefault(orig, set()).add(read_stamp_ns(data))
@@ -117,7 +125,7 @@ def test_loop_keeps_restamped_time_moving_forward_and_raw_mode_goes_back(short_b
     out, _, player = _play(short_bag, ReplayConfig(rate=10.0, loop=True, topics=(js,)), limit=2 * n_frames + 3)
     stamps = [read_stamp_ns(d) for _, d in out]
     assert len(stamps) == 2 * n_frames + 3
-    assert all(b > a for a, b in zip(stamps, stamps[1:]))  # across both loop boundaries
+    assert all(b > a for a, b in zip(stamps, stamps[1:], strict=False))  # across both loop boundaries
     gap = stamps[n_frames] - stamps[n_frames - 1]
     assert abs(gap - LAY.period_ns / 10.0) < 1e6  # the next loop starts one period later
     raw, _, _ = _play(short_bag, ReplayConfig(rate=10.0, loop=True, topics=(js,), restamp=False), limit=n_frames + 2)
@@ -138,3 +146,77 @@ def test_topic_selection_remap_and_start_offset(short_bag):
     assert len(out) == len(expect) < 2 * round(0.5 * LAY.rate_hz)
     with pytest.raises(ReplayConfigError, match="past the bag's end"):
         Player(short_bag, ReplayConfig(start_offset_s=5.0), LAY.period_ns, lambda t, d: None)
+
+
+def test_stop_publishes_nothing_more_even_when_the_next_message_is_already_due(short_bag):
+    js = LAY.topic("joint_states")
+    for limit in (1, 5, 17):  # at 1000x every following message is already due when stop() is called
+        out, _, player = _play(short_bag, ReplayConfig(rate=1000.0, loop=True, topics=(js,)), limit=limit)
+        assert len(out) == limit and player.stats.count == limit
+
+
+POSE = "geometry_msgs/msg/PoseStamped"
+
+
+def _pose_cdr(t_ns):
+    T = TS.types
+    pose = T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=0.0, y=0.0, z=0.0),
+                                       orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0))
+    return bytes(TS.serialize_cdr(T[POSE](header=ma.make_header(t_ns, "f", TS), pose=pose), POSE))
+
+
+def _header_bag(path, payloads):
+    """A bare MCAP with PoseStamped messages on /hdr (raw CDR payloads as given)."""
+    from mcap.writer import Writer
+
+    with open(path, "wb") as fh:
+        w = Writer(fh)
+        w.start("ros2", "test")
+        ch = w.register_channel("/hdr", "cdr", w.register_schema(
+            POSE, "ros2msg", TS.generate_msgdef(POSE, ros_version=2)[0].encode()))
+        for k, raw in enumerate(payloads):
+            w.add_message(ch, k * 10**7, raw, k * 10**7)
+        w.finish()
+    return path
+
+
+def test_a_message_too_short_for_its_header_is_named_counted_and_skipped(tmp_path):
+    good = [_pose_cdr(k * 10**7) for k in range(4)]
+    bag = _header_bag(tmp_path / "short.mcap", [good[0], good[1], b"\x00\x01\x00", good[3]])
+    seen = []
+    player = Player(bag, ReplayConfig(rate=100.0), LAY.period_ns, lambda t, d: None, on_bad_message=lambda t, e: seen.append(e))
+    out = []
+    player.publish = lambda t, d: out.append(d)
+    player.run(lead_s=0.01)
+    player.close()
+    assert len(out) == 3 and player.bad_messages == {"/hdr": 1} and player.report()["bad_messages"] == {"/hdr": 1}
+    assert len(seen) == 1 and isinstance(seen[0], ReplayMessageError)
+    assert f"{bag}: /hdr message 2 (log time 20000000 ns): 3 bytes, too short for a Header" in str(seen[0])
+    with pytest.raises(ReplayMessageError, match="where: 3 bytes"):
+        read_stamp_ns(b"\x00\x01\x00", "where")
+    with pytest.raises(ReplayMessageError, match="too short"):
+        with_stamp_ns(b"", 5)
+
+
+def test_a_looping_replay_keeps_its_statistics_bounded(short_bag):
+    js = LAY.topic("joint_states")
+    n_frames = round(0.5 * LAY.rate_hz)
+    window = 20
+    out = []
+    player = Player(short_bag, ReplayConfig(rate=1000.0, loop=True, topics=(js,)), LAY.period_ns, lambda t, d: None,
+                    stats_window=window)
+    sizes = []
+
+    def publish(topic, data):
+        out.append(data)
+        sizes.append(player.stored_items())
+        if len(out) >= 12 * n_frames:
+            player.stop()
+
+    player.publish = publish
+    stats = player.run(lead_s=0.01)
+    player.close()
+    assert player.loops_done >= 11 and stats.count == len(out) == 12 * n_frames
+    bound = 2 * window + 1  # lateness and publish-call windows + one topic's count
+    assert max(sizes) <= bound and sizes[-1] == bound, (max(sizes), bound)
+    assert player.report()["count"] == 12 * n_frames  # lifetime count, not the window's

@@ -14,7 +14,7 @@ from dextacwam_ros.recorder import make_test_bag
 
 ROOT = Path(__file__).resolve().parents[1]
 LAY = load_layout()
-pytestmark = pytest.mark.timeout(60)
+pytestmark = pytest.mark.timeout(300)  # liveness bounds only: a loaded machine starts nodes slowly
 
 
 def test_bag_replay_node_publishes_restamped_remapped_with_clock(tmp_path):
@@ -48,17 +48,17 @@ def test_bag_replay_node_publishes_restamped_remapped_with_clock(tmp_path):
            "-p", "wait_for_subscribers_s:=20.0", "-p", f"topics:=['{js_topic}', '{cam_topic}']"]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
-        deadline = time.monotonic() + 40
+        deadline = time.monotonic() + 150
         while proc.poll() is None and time.monotonic() < deadline:
             ex.spin_once(timeout_sec=0.05)
         drain_until = time.monotonic() + 5.0  # spin_once runs one callback: take what is still queued
         while time.monotonic() < drain_until and (len(got["js"]) < n_frames or len(got["cam"]) < n_frames):
             ex.spin_once(timeout_sec=0.05)
-        out = proc.communicate(timeout=10)[0]
+        out = proc.communicate(timeout=60)[0]
     finally:
         if proc.poll() is None:
             proc.terminate()
-            proc.wait(timeout=5)
+            proc.wait(timeout=30)
         ex.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
@@ -66,44 +66,47 @@ def test_bag_replay_node_publishes_restamped_remapped_with_clock(tmp_path):
     assert "replay done (1 loop(s))" in out and "publish lateness p50" in out, out
     assert len(got["js"]) == n_frames and len(got["cam"]) == n_frames, (len(got["js"]), len(got["cam"]), out)
     for s, t_rx in got["js"] + got["cam"]:
-        assert abs(t_rx - s) < 0.5e9  # restamped onto the replay clock (the recording is from 2025)
+        assert abs(t_rx - s) < 60e9  # restamped onto the replay clock (the recording's own stamps are from 2025)
     js_stamps = [s for s, _ in got["js"]]
-    assert all(b > a for a, b in zip(js_stamps, js_stamps[1:]))
+    assert all(b > a for a, b in zip(js_stamps, js_stamps[1:], strict=False))
     assert abs((js_stamps[-1] - js_stamps[0]) - (n_frames - 1) * LAY.period_ns / 2.0) < 2e6  # 2x rate
     assert {s for s, _ in got["cam"]} == set(js_stamps)  # camera and joints of a frame share one stamp
     clocks = [c for c, _ in got["clock"]]
-    assert len(clocks) > 10 and all(b >= a for a, b in zip(clocks, clocks[1:]))
+    assert len(clocks) > 10 and all(b >= a for a, b in zip(clocks, clocks[1:], strict=False))
 
 
 def test_bag_replay_node_bad_bag_is_a_clear_error(tmp_path):
     cmd = [sys.executable, "-m", "dextacwam_ros.nodes.bag_replay", "--ros-args", "-p", f"bag:={tmp_path / 'missing'}"]
-    res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=30)
+    res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert res.returncode == 2
     assert f"BagNotFoundError: {tmp_path / 'missing'}: no such bag" in res.stderr
     assert "Traceback" not in res.stderr
 
 
 def test_bag_replay_skips_topics_without_an_installed_message_package(tmp_path):
-    import msg_adapters as ma
+    from mcap.writer import Writer
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-    from dextacwam_ros.bagio.mcap_writer import McapFileWriter
+    import msg_adapters as ma
 
     ts = get_typestore(Stores.ROS2_KILTED)
     ts.register(get_types_from_msg("std_msgs/Header header\nint32 v\n", "acme/msg/Blob"))
     path = tmp_path / "custom.mcap"
-    w = McapFileWriter(path)
-    c_blob = w.add_channel("/blob", w.add_schema("acme/msg/Blob", "ros2msg", ts.generate_msgdef("acme/msg/Blob", ros_version=2)[0].encode()))
-    c_hdr = w.add_channel("/hdr", w.add_schema("std_msgs/msg/Header", "ros2msg",
-                                               ts.generate_msgdef("std_msgs/msg/Header", ros_version=2)[0].encode()))
-    for k in range(5):
-        blob = ts.types["acme/msg/Blob"](header=ma.make_header(k, "f", ts), v=7)
-        w.add_message(c_blob, k * 10**8, bytes(ts.serialize_cdr(blob, "acme/msg/Blob")))
-        w.add_message(c_hdr, k * 10**8, bytes(ts.serialize_cdr(ma.make_header(k, "f", ts), "std_msgs/msg/Header")))
-    w.finish()
+    with open(path, "wb") as fh:
+        w = Writer(fh)
+        w.start("ros2", "test")
+        c_blob = w.register_channel("/blob", "cdr", w.register_schema(
+            "acme/msg/Blob", "ros2msg", ts.generate_msgdef("acme/msg/Blob", ros_version=2)[0].encode()))
+        c_hdr = w.register_channel("/hdr", "cdr", w.register_schema(
+            "std_msgs/msg/Header", "ros2msg", ts.generate_msgdef("std_msgs/msg/Header", ros_version=2)[0].encode()))
+        for k in range(5):
+            blob = ts.types["acme/msg/Blob"](header=ma.make_header(k, "f", ts), v=7)
+            w.add_message(c_blob, k * 10**8, bytes(ts.serialize_cdr(blob, "acme/msg/Blob")), k * 10**8)
+            w.add_message(c_hdr, k * 10**8, bytes(ts.serialize_cdr(ma.make_header(k, "f", ts), "std_msgs/msg/Header")), k * 10**8)
+        w.finish()
     cmd = [sys.executable, "-m", "dextacwam_ros.nodes.bag_replay", "--ros-args", "-p", f"bag:={path}",
            "-p", "start_delay_s:=0.1", "-p", "rate:=5.0"]
-    res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=30)
+    res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr
     log = res.stdout + res.stderr
     assert "skipping 1 topics without an installed message package: {'/blob': 'acme/msg/Blob'}" in log

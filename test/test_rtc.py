@@ -104,7 +104,7 @@ def test_delay_steps_from_measured_latency():
 
 def test_rtc_params_defaults_and_validation():
     p = RTCParams()
-    assert (p.beta, p.execution_horizon, p.max_delay, p.schedule, p.chunk_len) == (10.0, 27, 20, "exp", 54)
+    assert (p.beta, p.execution_horizon, p.max_delay, p.schedule, p.chunk_len) == (5.0, 27, 20, "exp", 54)
     np.testing.assert_array_equal(p.mask(8), soft_mask(54, 27, 8))
     assert RTCParams(beta=0).beta == 0.0
     bad = [
@@ -225,6 +225,9 @@ def test_rtc_target_shifts_reanchors_and_pads():
     Tn = np.stack([_pose(rng) for _ in lay.hands])
     y2 = rtc_target(prev, s, T, Tn, lay, normalize=lambda a: 2 * a - 1)
     np.testing.assert_allclose(y2[: H - s], 2 * reanchor_action_prefix(prev[s:], T, Tn, lay) - 1, rtol=0, atol=1e-5)
+    # per-step stats: row i of the target is normalised as step i of the new chunk, not as the old chunk's row s + i
+    y3 = rtc_target(prev, s, T, T, lay, normalize=lambda a: a + np.arange(a.shape[0])[:, None])
+    np.testing.assert_allclose(y3[: H - s], prev[s:] + np.arange(H - s)[:, None], rtol=0, atol=1e-5)
     with pytest.raises(RTCParamError, match=r"s \(execution horizon\) = 55 > H = 54"):
         rtc_target(prev, 55, T, T, lay, normalize=lambda a: a)
 

@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import Image, JointState
+from stack_harness import DEMO_BAG, Probe, model_ready, on_tick_grid, replay_args, start_stack
 
 import msg_adapters as ma
 from dextacwam_ros.core.executor import ExecutorParams
-from stack_harness import DEMO_BAG, Probe, model_ready, replay_args, start_stack
 
-pytestmark = pytest.mark.timeout(400)
+pytestmark = pytest.mark.timeout(900)
 
 
 def _image(probe, encoding, h, w, data, step):
@@ -35,9 +35,9 @@ def test_bad_messages_are_diagnosed_counted_and_never_commanded(tmp_path):
     probe = Probe()
     lay = probe.lay
     try:
-        probe.wait_for(model_ready(probe), 150, "inference node ready")
+        probe.wait_for(model_ready(probe), 300, "inference node ready")
         b.start("bag_replay", replay_args(DEMO_BAG, "loop:=true"))
-        probe.wait_for(lambda: len(probe.commands) > 30, 90, "commands flowing")
+        probe.wait_for(lambda: len(probe.commands) > 30, 180, "commands flowing")
         t_bad = time.monotonic()
         cam = probe.publisher(Image, lay.topic("camera_raw", view="head"))
         joints = probe.publisher(JointState, lay.topic("joint_states"))
@@ -48,10 +48,10 @@ def test_bad_messages_are_diagnosed_counted_and_never_commanded(tmp_path):
                        for d in probe.diag_since(t_bad, name_part))
 
         def send_until(publish, name_part, level, text, what):
-            """Publish the bad message every 0.2 s until its diagnostic shows (at most 10 s)."""
+            """Publish the bad message every 0.2 s until its diagnostic shows (at most 60 s: a liveness bound)."""
             t0 = time.monotonic()
             while not diag_has(name_part, level, text):
-                assert time.monotonic() - t0 < 10.0, f"{what}: no diagnostic; last:\n{probe.diag_summary()}"
+                assert time.monotonic() - t0 < 60.0, f"{what}: no diagnostic; last:\n{probe.diag_summary()}"
                 publish()
                 time.sleep(0.2)
 
@@ -81,20 +81,25 @@ def test_bad_messages_are_diagnosed_counted_and_never_commanded(tmp_path):
 
         send_until(nan_pose, "executor_node/input/ee_pose_left", ma.ERROR, "non-finite", "NaN pose")
         # counted on /dextacwam/latency
-        time.sleep(1.0)
-        assert float(_latency_value(probe, "camera_node", "head.rejected_bad_image") or 0) >= 3
-        assert float(_latency_value(probe, "inference_node", "joint_states.rejected") or 0) >= 2
-        assert float(_latency_value(probe, "executor_node", "ee_pose_left.rejected") or 0) >= 1
+        def counted(node, key):
+            return float(_latency_value(probe, node, key) or 0)
+
+        probe.wait_for(lambda: counted("camera_node", "head.rejected_bad_image") >= 3
+                       and counted("inference_node", "joint_states.rejected") >= 2
+                       and counted("executor_node", "ee_pose_left.rejected") >= 1, 60, "bad messages counted")
         # nothing died, commands kept flowing and stayed sane
         assert not b.dead(), [c.name for c in b.dead()]
         p = ExecutorParams()
+        probe.wait_for(lambda: sum(t > t_bad for t, _ in probe.commands) > 2 * lay.chunk_len, 120, "commands after the bad input")
         with probe.lock:
             after = [q for t, q in probe.commands if t > t_bad]
-            poses = [T for t, T in probe.targets["left"] if t > t_bad]
-        assert len(after) > 60
-        assert all(np.all(np.isfinite(q)) for q in after)
-        steps = [np.linalg.norm(b_[:3, 3] - a_[:3, 3]) for a_, b_ in zip(poses, poses[1:])]
-        assert max(steps) <= p.max_trans_m_per_tick + 1e-6
+            poses = [(s, T) for (t, T), s in zip(probe.targets["left"], probe.target_stamps["left"], strict=True) if t > t_bad]
+        assert all(np.all(np.isfinite(q)) for q in after) and all(np.all(np.isfinite(T)) for _, T in poses)
+        assert on_tick_grid([s for s, _ in poses], lay.period_ns)
+        # the per-tick clamp, per tick of the executor (a message this probe did not get is ticks between two it did)
+        for (s0, a_), (s1, b_) in zip(poses, poses[1:], strict=False):
+            ticks = (s1 - s0) // lay.period_ns
+            assert np.linalg.norm(b_[:3, 3] - a_[:3, 3]) <= ticks * p.max_trans_m_per_tick + 1e-6
     finally:
         b.stop(grace_s=5.0)
         probe.close()

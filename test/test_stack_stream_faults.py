@@ -7,11 +7,11 @@ from __future__ import annotations
 import time
 
 import pytest
+from stack_harness import DEMO_BAG, Probe, model_ready, replay_args, replay_start_ns, rewrite_bag, start_stack
 
 import msg_adapters as ma
-from stack_harness import DEMO_BAG, Probe, model_ready, replay_args, rewrite_bag, start_stack
 
-pytestmark = pytest.mark.timeout(400)
+pytestmark = pytest.mark.timeout(900)
 
 GAP = (3.0, 5.0)               # head camera silent
 DUP_FRAMES = {190, 191, 192}   # head camera: these frames repeat the stamp of frame 189
@@ -45,17 +45,22 @@ def test_camera_gap_pauses_inference_and_bad_stamps_are_rejected(tmp_path):
     b = start_stack(tmp_path)
     probe = Probe()
     try:
-        probe.wait_for(model_ready(probe), 150, "inference node ready")
+        probe.wait_for(model_ready(probe), 300, "inference node ready")
         t0 = time.monotonic()
         b.start("bag_replay", replay_args(bag))
         infer = "dextacwam/inference_node/inference"
         probe.wait_for(lambda: any(d.name == infer and d.level == ma.STALE and "camera/head" in d.message
-                                   for d in probe.diag if d.t > t0), 20, "inference STALE naming camera/head")
-        t_stale = next(d.t for d in probe.diag if d.name == infer and d.level == ma.STALE and "camera/head" in d.message
-                       and d.t > t0)
+                                   for d in probe.diag if d.t > t0), 120, "inference STALE naming camera/head")
         probe.wait_for(lambda: any(d.name == "dextacwam/camera_node/head" and d.level == ma.STALE
-                                   for d in probe.diag if d.t > t0), 10, "camera_node reporting head STALE")
-        probe.wait_for(lambda: any(t > t_stale + 0.5 for t in probe.chunks), 15, "chunks again after the camera returned")
+                                   for d in probe.diag if d.t > t0), 60, "camera_node reporting head STALE")
+        start_ns = replay_start_ns(tmp_path / "logs")
+        gap_end_ns = start_ns + int(GAP[1] * 1e9)
+        probe.wait_for(lambda: any(s > gap_end_ns for s in probe.chunk_stamps), 120, "a chunk from an observation after the gap")
+        # no chunk from an observation inside the gap (chunk stamp = its observation time; 0.1 s margins
+        # for the recorded stamp-to-log delay and the camera sync tolerance)
+        with probe.lock:
+            during = [t for t in probe.chunk_stamps if start_ns + (GAP[0] + 0.1) * 1e9 < t < gap_end_ns - 0.1e9]
+        assert not during, f"{len(during)} chunks were computed while the head camera was silent"
 
         def counted(key):
             with probe.lock:
@@ -64,8 +69,8 @@ def test_camera_gap_pauses_inference_and_bad_stamps_are_rejected(tmp_path):
         # Every frame the camera node receives is stamp-checked; under load the middleware may
         # supersede a frame in the node's queue before it is taken, so not every bad one arrives.
         # So: at least one of each kind is rejected, and never more than were sent.
-        probe.wait_for(lambda: counted("head.rejected_duplicate") >= 1, 15, "duplicates counted")
-        probe.wait_for(lambda: counted("head.rejected_out_of_order") >= 1, 15, "out-of-order counted")
+        probe.wait_for(lambda: counted("head.rejected_duplicate") >= 1, 60, "duplicates counted")
+        probe.wait_for(lambda: counted("head.rejected_out_of_order") >= 1, 60, "out-of-order counted")
         time.sleep(1.0)  # the next latency report
         assert counted("head.rejected_duplicate") <= len(DUP_FRAMES)
         assert counted("head.rejected_out_of_order") <= len(BACK_FRAMES)

@@ -54,3 +54,22 @@ def test_bag_replay_publishes_only_the_topics_the_stack_subscribes_to():
     # configuring more cameras replays them too
     more = replay_topics(demo, params, {"camera_node": ["cameras:=[head, left_wrist]"]})
     assert "/cameras/left_wrist/image_raw" in more and "/cameras/right_wrist/image_raw" not in more
+
+
+def test_stack_yaml_node_defaults_and_docs_agree_on_every_dataclass_parameter() -> None:
+    import yaml
+
+    from dextacwam_ros.layout import params_dir
+    from dextacwam_ros.node_configs import NODE_CONFIGS, node_parameters, render_table
+
+    common = {"latency_window", "gil_switch_interval_s", "layout_file", "health_hold_s"}  # StackNode's own
+    data = yaml.safe_load((params_dir() / "stack.yaml").read_text(encoding="utf-8"))
+    for node in NODE_CONFIGS:
+        declared = {name: default for name, default, _ in node_parameters(node)}
+        assert len(declared) == len(node_parameters(node)), f"{node}: a parameter is declared twice"
+        for key, value in data.get(node, {}).get("ros__parameters", {}).items():
+            assert key in declared or key in common, f"params/stack.yaml {node}.{key}: no such parameter"
+            if key in declared:
+                assert value == declared[key], f"params/stack.yaml {node}.{key} = {value!r}, the node's default is {declared[key]!r}"
+    doc = (Path(stack.__file__).resolve().parent.parent / "docs" / "architecture.md").read_text(encoding="utf-8")
+    assert render_table() in doc, "docs/architecture.md parameter table is stale: python -m dextacwam_ros.node_configs --write"

@@ -25,7 +25,7 @@ def test_a_signal_handler_stops_a_waiting_main_thread_many_times_over():
     try:
         for _ in range(200):
             f = StopFlag(poll_s=0.001)
-            signal.signal(signal.SIGUSR1, lambda *_: f.set())
+            signal.signal(signal.SIGUSR1, lambda *_, f=f: f.set())
             threading.Timer(0.002, os.kill, (os.getpid(), signal.SIGUSR1)).start()
             t0 = time.monotonic()
             assert f.wait(2.0) is True

@@ -12,14 +12,13 @@ import json
 import pytest
 import torch
 from safetensors import safe_open
+from upstream_files import UPSTREAM
 
+from dextacwam_ros.convert.keymaps import DIT_RULES, map_key
 from dextacwam_ros.model import load_model_config
 from dextacwam_ros.model.action_expert import ActionExpert
 from dextacwam_ros.model.config import ActionConfig, DiTConfig
-from dextacwam_ros.convert.keymaps import DIT_RULES, map_key
 from dextacwam_ros.model.world_model import VisuoTactileWorldModel
-
-from upstream_files import UPSTREAM
 
 FIXTURES = UPSTREAM / "fixtures"
 TOL = 1e-4

@@ -15,13 +15,13 @@ import torch
 from diffusers import AutoencoderKLLTXVideo
 from safetensors import safe_open
 from torch import nn
+from upstream_files import UPSTREAM
 
 from dextacwam_ros.model import CheckpointError, load_model_config
 from dextacwam_ros.model.compressor import TactileCompressor, align_pose_to_latent, flow_time_steps
 from dextacwam_ros.model.upstream_keys import convert_upstream_stage1_state_dict, map_upstream_stage1_keys
 from dextacwam_ros.model.vae import GrayToRGB
 
-from upstream_files import UPSTREAM
 FIXTURE = UPSTREAM / "fixtures" / "dextacwam_stage1_tiny.safetensors"
 TOL = 1e-4
 COMPARED = (
@@ -168,7 +168,7 @@ def test_breaking_one_part_exceeds_the_tolerance(fixture, breakage: Callable[[di
     finally:
         c = fixture["model"].compressor
         c.final_ln = final_ln
-        for blk, act in zip(c.blocks, blocks_ffn):
+        for blk, act in zip(c.blocks, blocks_ffn, strict=True):
             blk.ffn[1] = act
         fixture["model"].load_state_dict(state)
     assert diffs["outputs.z_per_hand"] > TOL, diffs

@@ -56,7 +56,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             msg = next(bag.messages([js])).decode()
             absent = [n for n in lay.all_joint_names if n not in set(msg.name)]
             print(f"  joint names: {len(lay.all_joint_names) - len(absent)}/{len(lay.all_joint_names)} layout joints present"
-                  + (f"; missing {absent[:6]}{'...' if len(absent) > 6 else ''} (map them in params/layout.yaml joints.*.names)" if absent else ""))
+                  + (f"; missing {absent[:6]}{'...' if len(absent) > 6 else ''} (map them in params/layout.yaml joints.*.names)"
+                     if absent else ""))
     return 1 if missing else 0
 
 

@@ -32,3 +32,8 @@ class BagDecodeError(BagError):
 
 class BagWriteError(BagError):
     """A message could not be written (unknown type, bad arguments, closed writer)."""
+
+
+class BagSchemaWarning(UserWarning):
+    """Reading goes on, but not as recorded: the installed definition replaces a broken embedded one, or
+    metadata.yaml disagrees with the storage. The message names the file, topic and type."""

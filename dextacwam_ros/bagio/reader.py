@@ -1,16 +1,26 @@
-"""open_bag(): rosbag2 directories (MCAP or sqlite3 storage, split files) and bare .mcap/.db3 files."""
+"""open_bag(): rosbag2 directories (MCAP or sqlite3 storage, split files, zstd file or message compression)
+and bare .mcap/.db3 files."""
 
 from __future__ import annotations
 
 import heapq
+import tempfile
+import warnings
 from collections import Counter
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any, Protocol
 
 import yaml
+import zstandard
 
-from dextacwam_ros.bagio.errors import BagCorruptError, BagDecodeError, BagFormatError, BagNotFoundError
+from dextacwam_ros.bagio.errors import (
+    BagCorruptError,
+    BagDecodeError,
+    BagFormatError,
+    BagNotFoundError,
+    BagSchemaWarning,
+)
 from dextacwam_ros.bagio.mcap_source import McapSource
 from dextacwam_ros.bagio.records import BagMessage, TopicInfo
 from dextacwam_ros.bagio.sqlite_source import Sqlite3Source
@@ -30,19 +40,50 @@ class Source(Protocol):
 
     def iter_raw(self, topics: set[str] | None = None) -> Iterator[tuple[int, int, str, bytes]]: ...
 
+    def position(self) -> int | None: ...
+
     def close(self) -> None: ...
 
 
 _STORAGE = {".mcap": McapSource, ".db3": Sqlite3Source}
+_YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml when PyYAML has it: ~20x faster
 
 
-def _open_source(path: Path, recover: bool) -> Source:
-    cls = _STORAGE.get(path.suffix)
+def _open_source(path: Path, recover: bool, tmp: Path | None = None) -> Source:
+    """Open one storage file; a file-compressed one (.zstd, rosbag2 compression_mode 'file') via `tmp`."""
+    inner = path.with_suffix("") if path.suffix == ".zstd" else path
+    cls = _STORAGE.get(inner.suffix)
     if cls is None:
-        raise BagFormatError(f"{path}: unsupported storage file (expected .mcap or .db3)")
+        raise BagFormatError(f"{path}: unsupported storage file (expected .mcap or .db3, optionally .zstd)")
     if not path.is_file():
         raise BagNotFoundError(f"{path}: storage file listed by the bag does not exist")
-    return cls(path, recover=recover)
+    if inner is path:
+        return cls(path, recover=recover)
+    if tmp is None:
+        raise BagFormatError(f"{path}: a zstd-compressed storage file needs compression_mode 'file' in metadata.yaml")
+    plain = tmp / inner.name
+    _unzstd_file(path, plain)
+    return cls(plain, recover=recover, name=path)
+
+
+def _unzstd_file(src: Path, dst: Path, block: int = 1 << 20) -> None:
+    """Stream-decompress a zstd file (one or more frames) to dst; damage names the compressed offset."""
+    d = zstandard.ZstdDecompressor()
+    with open(src, "rb") as fi, open(dst, "wb") as fo:
+        obj, fed, pos = d.decompressobj(), False, 0
+        while data := fi.read(block):
+            while data:
+                try:
+                    fo.write(obj.decompress(data))
+                except zstandard.ZstdError as exc:
+                    raise BagCorruptError(src, pos, f"does not decompress (zstd: {exc}) in the block starting") from exc
+                fed = True
+                data = obj.unused_data if obj.eof else b""
+                if obj.eof:
+                    obj, fed = d.decompressobj(), False
+            pos = fi.tell()
+        if fed or pos == 0:
+            raise BagCorruptError(src, pos, "zstd stream ends inside a frame (truncated)")
 
 
 class BagReader:
@@ -54,44 +95,76 @@ class BagReader:
         self.sources: list[Source] = []
         self.skipped: Counter[str] = Counter()  # topic -> messages skipped (undecodable type)
         self.trailing_tolerated = 0  # messages decoded despite rclpy-style trailing bytes
+        self.schema_fallbacks: dict[str, str] = {}  # topic -> why the installed definition replaces the embedded one
+        self.fallback_decoded: Counter[str] = Counter()  # topic -> messages decoded with the installed definition
+        self.metadata_mismatches: list[str] = []  # where metadata.yaml disagrees with the storage files
         self._message_compression = ""
+        self._tmp: tempfile.TemporaryDirectory[str] | None = None
         if not self.path.exists():
             raise BagNotFoundError(f"{self.path}: no such bag")
         try:
-            for f in self._storage_files(recover):
-                self.sources.append(_open_source(f, recover))
+            files = self._storage_files()
+            if self._file_compressed:
+                self._tmp = tempfile.TemporaryDirectory(prefix="dextacwam_bag_")
+            for f in files:
+                self.sources.append(_open_source(f, recover, Path(self._tmp.name) if self._tmp else None))
         except BaseException:
             self.close()
             raise
         self._topics = self._merge_topics()
+        self._check_metadata()
         self.unknown_topics: dict[str, str] = {}
         self._typestore, self._store_of = self._build_types()
 
     # -- opening --------------------------------------------------------------------------------
-    def _storage_files(self, recover: bool) -> list[Path]:
+    def _storage_files(self) -> list[Path]:
+        self._file_compressed = self.path.suffix == ".zstd"
         if self.path.is_file():
             return [self.path]
         meta = self.path / "metadata.yaml"
         if meta.is_file():
             try:
-                doc = yaml.safe_load(meta.read_text(encoding="utf-8"))
+                doc = yaml.load(meta.read_text(encoding="utf-8"), Loader=_YAML_LOADER)
                 self.info = dict(doc["rosbag2_bagfile_information"])
-                files = [str(p) for p in self.info["relative_file_paths"]]
-            except (yaml.YAMLError, KeyError, TypeError) as exc:
+                listed = self.info["relative_file_paths"]
+                if not isinstance(listed, list):
+                    raise TypeError(f"relative_file_paths is a {type(listed).__name__}, not a list")
+                files = list(dict.fromkeys(Path(str(p)).name for p in listed))  # names inside the bag, once each
+            except (yaml.YAMLError, KeyError, TypeError, ValueError, UnicodeDecodeError) as exc:
                 raise BagFormatError(f"{meta}: not a rosbag2 metadata file ({type(exc).__name__}: {exc})") from exc
             mode = str(self.info.get("compression_mode", "") or "").lower()
             fmt = str(self.info.get("compression_format", "") or "").lower()
-            if mode == "file":
-                raise BagFormatError(f"{meta}: file-compressed bags ({fmt}) are not supported; decompress them first")
-            if mode == "message":
-                if fmt != "zstd":
-                    raise BagFormatError(f"{meta}: message compression {fmt!r} is not supported (zstd only)")
-                self._message_compression = fmt
+            if mode in ("file", "message") and fmt != "zstd":
+                raise BagFormatError(f"{meta}: {mode} compression {fmt!r} is not supported (zstd only)")
+            self._file_compressed = mode == "file"
+            self._message_compression = fmt if mode == "message" else ""
             return [self.path / f for f in files]
         found = sorted(p for p in self.path.iterdir() if p.suffix in _STORAGE)
         if not found:
             raise BagNotFoundError(f"{self.path}: no metadata.yaml and no .mcap/.db3 files")
         return found
+
+    def _check_metadata(self) -> None:
+        """Note where metadata.yaml's topics and counts disagree with the storage (the storage is what is read)."""
+        listed = self.info.get("topics_with_message_count") if self.info else None
+        if not isinstance(listed, list):
+            return
+        meta = self.path / "metadata.yaml"
+        for entry in listed:
+            try:
+                name, typ, n = entry["topic_metadata"]["name"], entry["topic_metadata"]["type"], int(entry["message_count"])
+            except (KeyError, TypeError, ValueError):
+                self.metadata_mismatches.append(f"{meta}: unreadable topic entry {str(entry)[:120]}")
+                continue
+            t = self._topics.get(name)
+            if t is None:
+                self.metadata_mismatches.append(f"{meta}: lists topic {name!r}, which the storage does not hold")
+            elif t.msgtype != typ or t.count != n:
+                self.metadata_mismatches.append(
+                    f"{meta}: {name}: says {typ} x {n}, the storage holds {t.msgtype} x {t.count}")
+        if self.metadata_mismatches:
+            more = f" (+{len(self.metadata_mismatches) - 1} more in metadata_mismatches)" if len(self.metadata_mismatches) > 1 else ""
+            warnings.warn(self.metadata_mismatches[0] + more, BagSchemaWarning, stacklevel=3)
 
     def _merge_topics(self) -> dict[str, TopicInfo]:
         out: dict[str, TopicInfo] = {}
@@ -118,6 +191,9 @@ class BagReader:
             if t.schema_encoding and t.schema_text:
                 try:
                     types = types_from_schema(t.schema_encoding, t.schema_text, t.msgtype)
+                    if types and all(kilted.fielddefs.get(k) == v for k, v in types.items()):
+                        store_of[name] = kilted  # the installed definitions, already compiled
+                        continue
                     try:
                         store.register(types)
                         target = store
@@ -128,7 +204,9 @@ class BagReader:
                     store_of[name] = target
                     continue
                 except Exception as exc:  # noqa: BLE001 - unparsable schema
-                    reason = f"embedded {t.schema_encoding} schema does not parse ({exc})"
+                    reason = f"embedded {t.schema_encoding} schema does not parse ({str(exc)[:200]})"
+                    if t.msgtype in kilted.types:
+                        self._fallback(name, reason)
             else:
                 reason = "no embedded schema"
             if t.msgtype in kilted.types:
@@ -136,6 +214,14 @@ class BagReader:
             else:
                 self.unknown_topics[name] = f"{t.msgtype or '?'}: {reason} and not a known ROS 2 Kilted type"
         return store, store_of
+
+    def _fallback(self, topic: str, reason: str) -> None:
+        """The installed (ROS 2 Kilted) definition replaces the embedded one for `topic`: noted and warned once."""
+        if topic not in self.schema_fallbacks:
+            self.schema_fallbacks[topic] = reason
+            msgtype = self._topics[topic].msgtype
+            warnings.warn(f"{self.path}: {topic} ({msgtype}): {reason}; decoding with the installed definition",
+                          BagSchemaWarning, stacklevel=3)
 
     # -- queries ------------------------------------------------------------------------------------
     def topics(self) -> dict[str, TopicInfo]:
@@ -180,11 +266,23 @@ class BagReader:
 
     @property
     def defects(self) -> list[BagCorruptError]:
-        """Damage found with recover=True: at open (reading stops there) and damaged chunks skipped while reading."""
+        """Damage met with recover=True: found at open, or met while reading; reading stopped there."""
         out = [s.defect for s in self.sources if s.defect is not None]
         for s in self.sources:
-            out += getattr(s, "skipped_chunks", [])
+            out += getattr(s, "read_defects", [])
         return out
+
+    @property
+    def stats(self) -> dict[str, Any]:
+        """What reading tolerated so far: damage, skipped topics, trailing bytes, installed-definition decodes."""
+        return {
+            "defects": [str(d) for d in self.defects],
+            "skipped": dict(self.skipped),
+            "trailing_tolerated": self.trailing_tolerated,
+            "schema_fallbacks": dict(self.schema_fallbacks),
+            "fallback_decoded": dict(self.fallback_decoded),
+            "metadata_mismatches": list(self.metadata_mismatches),
+        }
 
     def messages(self, topics: Iterable[str] | None = None) -> Iterator[BagMessage]:
         """Messages in log-time order; topics of unknown type are skipped and counted in `skipped`."""
@@ -200,8 +298,17 @@ class BagReader:
                 self.skipped[topic] += 1
                 continue
             if self._message_compression:
-                data = _zstd_decompress(data, self.path, topic, t_ns)
+                data = self._decompress(data, topic, t_ns)
             yield BagMessage(topic, t_ns, self._topics[topic].msgtype, data, pt_ns, self)
+
+    def _decompress(self, data: bytes, topic: str, t_ns: int) -> bytes:
+        """rosbag2 message compression: every payload is a zstd frame."""
+        try:
+            return zstandard.ZstdDecompressor().decompressobj().decompress(data)
+        except zstandard.ZstdError as exc:
+            src = self.sources[0] if len(self.sources) == 1 else None
+            raise BagCorruptError(src.path if src else self.path, src.position() if src else None,
+                                  f"message on {topic} at {t_ns} ns does not decompress ({exc}); in the chunk") from exc
 
     def typestore_of(self, topic: str) -> Any:
         """The rosbags typestore that decodes `topic` (None for unknown-type topics)."""
@@ -212,7 +319,19 @@ class BagReader:
         store = self._store_of.get(msg.topic)
         if store is None:
             raise BagDecodeError(f"{self.path}: topic {msg.topic!r} has no decodable type ({self.unknown_topics.get(msg.topic)})")
-        obj, trailing = deserialize(store, msg.rawdata, msg.msgtype, f"{self.path}: {msg.topic} @ {msg.log_time_ns}")
+        label = f"{self.path}: {msg.topic} @ {msg.log_time_ns}"
+        try:
+            obj, trailing = deserialize(store, msg.rawdata, msg.msgtype, label)
+        except BagDecodeError as exc:
+            kilted = default_typestore()
+            if store is kilted or msg.msgtype not in kilted.types:
+                raise
+            try:
+                obj, trailing = deserialize(kilted, msg.rawdata, msg.msgtype, label)
+            except BagDecodeError:
+                raise exc from None
+            self._fallback(msg.topic, f"the embedded definition does not decode its messages ({exc})")
+            self.fallback_decoded[msg.topic] += 1
         if trailing > 3:
             self.trailing_tolerated += 1
         return obj
@@ -221,6 +340,9 @@ class BagReader:
         for s in self.sources:
             s.close()
         self.sources = []
+        if self._tmp is not None:
+            self._tmp.cleanup()
+            self._tmp = None
 
     def __enter__(self) -> BagReader:
         return self
@@ -229,13 +351,6 @@ class BagReader:
         self.close()
 
 
-def _zstd_decompress(data: bytes, path: Path, topic: str, t_ns: int) -> bytes:
-    import zstandard
-
-    try:
-        return zstandard.ZstdDecompressor().decompressobj().decompress(data)
-    except zstandard.ZstdError as exc:
-        raise BagCorruptError(path, None, f"message on {topic} at {t_ns} ns does not decompress ({exc})") from exc
 
 
 def open_bag(path: str | Path, recover: bool = False) -> BagReader:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 from dextacwam_ros.bagio.errors import BagDecodeError
@@ -20,6 +21,11 @@ def default_typestore() -> Any:
 
 def types_from_schema(encoding: str, text: str, msgtype: str) -> dict[str, Any]:
     """Parse an embedded ros2msg/ros2idl schema into rosbags type definitions."""
+    return dict(_parse_schema(encoding, text, msgtype))
+
+
+@functools.lru_cache(maxsize=512)  # bags of one recorder embed the same schemas; parsing is most of open_bag
+def _parse_schema(encoding: str, text: str, msgtype: str) -> dict[str, Any]:
     from rosbags.typesys import get_types_from_idl, get_types_from_msg
 
     if encoding == "ros2msg":

@@ -1,4 +1,4 @@
-"""BagWriter: rosbag2 bags (MCAP storage, metadata.yaml version 9) from rclpy, rosbags or raw CDR messages."""
+"""BagWriter: rosbag2 bags (MCAP storage through `mcap`'s writer, metadata.yaml version 9) from rclpy, rosbags or raw CDR."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+from mcap.writer import CompressionType, Writer
 
 from dextacwam_ros.bagio.errors import BagWriteError
-from dextacwam_ros.bagio.mcap_writer import McapFileWriter
 from dextacwam_ros.bagio.typestore import default_typestore, rclpy_msgtype
 
 METADATA_VERSION = 9
@@ -36,7 +36,11 @@ class BagWriter:
         self.path.mkdir(parents=True)
         self.typestore = typestore or default_typestore()
         self.file_name = f"{self.path.name}_0.mcap"
-        self._mcap = McapFileWriter(self.path / self.file_name, chunk_bytes=chunk_bytes)
+        self._file = open(self.path / self.file_name, "xb")  # noqa: SIM115 - closed in close()
+        self._mcap = Writer(self._file, chunk_size=chunk_bytes, compression=CompressionType.ZSTD)
+        self._mcap.start(profile="ros2", library="dextacwam_ros.bagio")
+        self.start_ns: int | None = None
+        self.end_ns = 0
         self.custom_data: dict[str, str] = {str(k): str(v) for k, v in (custom_data or {}).items()}
         self._topics: dict[str, tuple[int, str, str]] = {}  # topic -> (channel id, msgtype, rihs01)
         self._schema_ids: dict[str, int] = {}
@@ -60,10 +64,10 @@ class BagWriter:
                     rihs01 = rihs01 or self.typestore.hash_rihs01(msgtype)
                 except Exception as exc:  # noqa: BLE001 - rosbags TypesysError
                     raise BagWriteError(f"{self.path}: unknown message type {msgtype!r} for {topic!r} (pass msgdef)") from exc
-            self._schema_ids[msgtype] = self._mcap.add_schema(msgtype, "ros2msg", msgdef.encode())
+            self._schema_ids[msgtype] = self._mcap.register_schema(msgtype, "ros2msg", msgdef.encode())
         elif not rihs01:
             rihs01 = next((h for _, t, h in self._topics.values() if t == msgtype), "")
-        cid = self._mcap.add_channel(topic, self._schema_ids[msgtype], "cdr", {"offered_qos_profiles": ""})
+        cid = self._mcap.register_channel(topic, "cdr", self._schema_ids[msgtype], {"offered_qos_profiles": ""})
         self._topics[topic] = (cid, msgtype, rihs01)
 
     def serialize(self, msg: Any) -> tuple[str, bytes]:
@@ -96,8 +100,11 @@ class BagWriter:
             if msgtype is not None and msgtype != mt:
                 raise BagWriteError(f"{self.path}: {topic!r}: message is {mt}, msgtype says {msgtype}")
         self.add_topic(topic, mt)
-        self._mcap.add_message(self._topics[topic][0], int(log_time_ns), data)
+        t = int(log_time_ns)
+        self._mcap.add_message(self._topics[topic][0], t, data, publish_time=t, sequence=self.counts[topic])
         self.counts[topic] += 1
+        self.start_ns = t if self.start_ns is None else min(self.start_ns, t)
+        self.end_ns = max(self.end_ns, t)
 
     def flush(self) -> None:
         """Write out the pending chunk; until close() the bag is readable with open_bag(path / file, recover=True)."""
@@ -105,8 +112,8 @@ class BagWriter:
 
     def bag_info(self) -> dict[str, Any]:
         """The rosbag2_bagfile_information block of metadata.yaml."""
-        start = self._mcap.start_ns or 0
-        duration = max(0, self._mcap.end_ns - start) if self._mcap.start_ns is not None else 0
+        start = self.start_ns or 0
+        duration = max(0, self.end_ns - start) if self.start_ns is not None else 0
         total = sum(self.counts.values())
         return {
             "version": METADATA_VERSION,
@@ -144,6 +151,7 @@ class BagWriter:
         if self.custom_data:
             self._mcap.add_metadata("custom_data", self.custom_data)
         self._mcap.finish()
+        self._file.close()
         tmp = self.path / "metadata.yaml.tmp"
         tmp.write_text(text, encoding="utf-8")
         tmp.replace(self.path / "metadata.yaml")

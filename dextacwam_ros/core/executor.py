@@ -1,5 +1,10 @@
 """The 30 Hz chunk player: latency matching, one anchor per chunk, blended switches, per-tick clamps, hold.
 
+The switch policy (core.rtc.SwitchPolicy) decides how a chunk switch is played: `blend` blends over
+`blend_steps` ticks; `naive` switches at the matched step; `rtc` switches at the matched step when the
+previous chunk was playing (the new chunk was guided towards it) and blends only from a frozen command
+(the first chunk, after a hold, during another blend), where there was no guidance target.
+
 Pass the *scheduled* tick time as now_ns (PeriodicSchedule.current_tick_ns()): the step played is
 k = round((now - t0) / period), computed in integers, so consecutive ticks advance k by exactly one
 whatever the wake-up jitter (measure that separately with PeriodicSchedule.jitter_ns).
@@ -20,6 +25,9 @@ from numpy.typing import NDArray
 from dextacwam_ros.core import se3
 from dextacwam_ros.core.chunk import Chunk, ChunkLimits, RejectReason, validate_chunk
 from dextacwam_ros.core.errors import ChunkRejected, InputError, ParamError
+from dextacwam_ros.core.params import build, param
+from dextacwam_ros.core.rtc import SwitchPolicy, parse_switch_policy
+from dextacwam_ros.core.stamp_order import RestartWatch
 from dextacwam_ros.layout import Layout
 
 Array = NDArray[np.float64]
@@ -37,46 +45,31 @@ class ExecStatus(StrEnum):
 
 @dataclass
 class ExecutorParams:
-    """Executor parameters (ROS parameter names = field names)."""
+    """Executor parameters (executor_node ROS parameters: name = field name; core.params)."""
 
-    blend_steps: int = 5  # ticks over which a chunk switch is blended (0 = no blend)
-    max_chunk_age_s: float = 1.0  # refuse chunks whose t0 is older than this on arrival
-    max_future_s: float = 0.2  # refuse chunks whose t0 is this far ahead of now (clock mismatch)
-    max_trans_m_per_tick: float = 0.02  # per-arm EE translation change per tick (0.6 m/s at 30 Hz)
-    max_rot_rad_per_tick: float = 0.1  # per-arm EE rotation change per tick (3 rad/s at 30 Hz)
-    max_hand_rad_per_tick: float = 0.15  # per hand joint change per tick (4.5 rad/s at 30 Hz)
-    max_rel_trans_m: float = 0.5  # |t| of any T_rel in a chunk
-    max_rel_rot_rad: float = math.pi  # rotation angle of any T_rel in a chunk
-    hand_q_min: float | list[float] = -math.pi  # scalar or one per hand joint (layout order), rad
-    hand_q_max: float | list[float] = math.pi
-    se3_tol: float = 1e-3  # max deviation from SE(3) of relative and anchor poses
-    restart_jump_s: float = 1.0  # clock jump backwards that resets the executor (bag restart)
-    state_timeout_s: float = 0.5  # no measured state this long: the robot's inputs stopped (holds are not idle ticks)
-    warmup_chunks: int = 3  # holds before this many chunks were accepted are warm-up (idle_ticks_warmup)
+    blend_steps: int = param(5, "ticks over which a chunk switch is blended (SE(3) lerp+slerp, joints lerp; 0: no blend)")
+    max_chunk_age_s: float = param(1.5, "refuse a chunk whose observation is older than this on arrival (the tiny model on 2 CPU cores: "
+                                        "obs->chunk is ~0.6-1.2 s; lower it on a GPU host)")
+    max_future_s: float = param(0.2, "refuse a chunk stamped this far in the future (clock mismatch)")
+    max_trans_m_per_tick: float = param(0.02, "per-arm EE translation change per tick, m (0.6 m/s at 30 Hz; clamped and counted)")
+    max_rot_rad_per_tick: float = param(0.1, "per-arm EE rotation change per tick, rad (3 rad/s at 30 Hz)")
+    max_hand_rad_per_tick: float = param(0.15, "per hand joint change per tick, rad (4.5 rad/s at 30 Hz)")
+    max_rel_trans_m: float = param(0.5, "refuse chunks with a relative translation above this, m")
+    max_rel_rot_rad: float = param(math.pi, "refuse chunks with a relative rotation above this, rad")
+    hand_q_min: float | list[float] = param(-math.pi, "hand joint lower limit, rad: one value or one per hand joint "
+                                            "(layout order); chunks outside are refused")
+    hand_q_max: float | list[float] = param(math.pi, "hand joint upper limit, rad (as hand_q_min)")
+    se3_tol: float = param(1e-3, "max deviation from a rigid transform of relative and anchor poses")
+    restart_jump_s: float = param(1.0, "a clock jump backwards of at least this resets the executor (bag restart)")
+    state_timeout_s: float = param(0.5, "no joint state / EE pose this long: the robot's inputs stopped; holds then "
+                                   "are not counted as idle ticks")
+    warmup_chunks: int = param(3, "holds before this many chunks were accepted count as warm-up (idle_ticks_warmup), "
+                               "not idle ticks")
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> ExecutorParams:
         """Build from a dict (e.g. ROS parameters); unknown keys and bad values raise ParamError."""
-        known = {f.name: f for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - set(known))
-        if unknown:
-            raise ParamError(f"ExecutorParams: unknown parameter(s) {unknown}; known: {sorted(known)}")
-        kw: dict[str, Any] = {}
-        for name, value in d.items():
-            if name in ("blend_steps", "warmup_chunks"):
-                if isinstance(value, bool) or not float(value).is_integer():
-                    raise ParamError(f"ExecutorParams.{name} must be an integer, got {value!r}")
-                kw[name] = int(value)
-            elif name in ("hand_q_min", "hand_q_max"):
-                kw[name] = [float(v) for v in value] if isinstance(value, (list, tuple, np.ndarray)) else float(value)
-            else:
-                try:
-                    kw[name] = float(value)
-                except (TypeError, ValueError) as exc:
-                    raise ParamError(f"ExecutorParams.{name} must be a number, got {value!r}") from exc
-        p = cls(**kw)
-        p.check()
-        return p
+        return build(cls, d)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -192,9 +185,9 @@ _MAX_QUEUED = 4
 
 
 def _counter_names() -> list[str]:
-    base = ["ticks", "idle_ticks", "idle_ticks_warmup", "held_inputs_stopped", "ticks_before_first_chunk", "not_ready_ticks", "skipped_steps",
-            "skipped_steps_latency", "skipped_steps_late", "repeated_steps", "clamp_pose", "clamp_hand",
-            "clamped_ticks", "blends", "chunk_switches", "accepted", "rejected", "exhausted", "time_resets",
+    base = ["ticks", "idle_ticks", "idle_ticks_warmup", "held_inputs_stopped", "ticks_before_first_chunk", "not_ready_ticks",
+            "skipped_steps", "skipped_steps_latency", "skipped_steps_late", "repeated_steps", "clamp_pose", "clamp_hand",
+            "clamped_ticks", "blends", "switches_unblended", "chunk_switches", "accepted", "rejected", "exhausted", "time_resets",
             "dropped_unplayed"]
     return base + [f"rejected.{r.value}" for r in RejectReason]
 
@@ -202,16 +195,18 @@ def _counter_names() -> list[str]:
 class ChunkExecutor:
     """Plays validated chunks at the tick rate; see docs/executor.md for the timing model."""
 
-    def __init__(self, layout: Layout, params: ExecutorParams | None = None) -> None:
+    def __init__(self, layout: Layout, params: ExecutorParams | None = None,
+                 switch_policy: SwitchPolicy | str = SwitchPolicy.BLEND) -> None:
         self.layout = layout
         self.params = params or ExecutorParams()
         self.params.check()
+        self.switch_policy = parse_switch_policy(switch_policy)
         self.limits = self.params.limits(layout)
         self.period_ns = layout.period_ns
         self.hands = tuple(layout.hands)
         self.n_q = len(layout.hand_joint_names)
         self.counters: dict[str, int] = {k: 0 for k in _counter_names()}
-        self._restart_ns = int(self.params.restart_jump_s * 1e9)
+        self._clock = RestartWatch(int(self.params.restart_jump_s * 1e9))
         self._measured_T: dict[str, Array] = {}
         self._measured_q: Array | None = None
         self._measured_ns: int | None = None  # when the newest measured state arrived
@@ -226,16 +221,14 @@ class ChunkExecutor:
         self._last_out: _Out | None = None
         self._ever_played = False
         self._newest_t0_ns: int | None = None
-        self._last_ns: int | None = None
 
     def _check_clock(self, now_ns: int) -> None:
-        if self._last_ns is not None and self._last_ns - now_ns >= self._restart_ns:
+        if self._clock.observe(now_ns):
             last_out = self._last_out
             self.reset()
             self._last_out = last_out  # keep holding what we last commanded
             self._ever_played = last_out is not None
             self.counters["time_resets"] += 1
-        self._last_ns = now_ns if self._last_ns is None else max(self._last_ns, now_ns)
 
     def set_measured(self, hand: str, T_base_ee: Array, now_ns: int) -> None:
         """Latest measured EE pose of an arm: the hold seed until the first chunk plays."""
@@ -335,9 +328,8 @@ class ChunkExecutor:
                 src = self._playing
             else:
                 src = self._last_out.copy() if self._last_out is not None else self._measured_out()
-            self._blend = _Blend(src, self.params.blend_steps) if (src is not None and self.params.blend_steps > 0) else None
-            if self._blend is not None:
-                c["blends"] += 1
+            self._blend = _Blend(src, self.params.blend_steps) if self._blends_from(src) else None
+            c["blends" if self._blend is not None else "switches_unblended"] += 1
             self._playing = chosen
         else:
             last = chosen.last_step
@@ -370,6 +362,13 @@ class ChunkExecutor:
         self._last_out = out
         self._ever_played = True
         return self._command(now_ns, status, out, chosen.chunk.chunk_id, k, skipped, clamped, alpha)
+
+    def _blends_from(self, src: _Playing | _Out | None) -> bool:
+        """Whether a switch from src (the playing chunk, a frozen command, or nothing) is blended."""
+        if src is None or self.params.blend_steps <= 0 or self.switch_policy is SwitchPolicy.NAIVE:
+            return False
+        # rtc: the new chunk was guided towards the chunk that was playing; a frozen source had no guidance
+        return self.switch_policy is SwitchPolicy.BLEND or not isinstance(src, _Playing)
 
     def _clamp(self, want: _Out) -> tuple[_Out, bool]:
         prev = self._last_out if self._last_out is not None else (self._measured_out() if not self._ever_played else None)

@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Generic, TypeVar
 
 from dextacwam_ros.core.errors import ParamError
+from dextacwam_ros.core.stamp_order import RestartWatch
 
 ItemT = TypeVar("ItemT")
 
@@ -27,7 +28,7 @@ class MemoryWindow(Generic[ItemT]):
             raise ParamError(f"MemoryWindow: commit_period_ns must be > 0, got {commit_period_ns}")
         self.slots = int(slots)
         self.commit_period_ns = int(commit_period_ns)
-        self.restart_jump_ns = int(restart_jump_ns)
+        self._clock = RestartWatch(restart_jump_ns)
         self._committed: list[tuple[int, ItemT]] = []
         self._live: tuple[int, ItemT] | None = None
         self._last_commit_ns: int | None = None
@@ -42,14 +43,14 @@ class MemoryWindow(Generic[ItemT]):
         """Feed the current item at t_ns; return the slot items, oldest..newest."""
         t_ns = int(t_ns)
         self.counts["updates"] += 1
+        restart = self._clock.observe(t_ns)
         if self._live is None or self._last_commit_ns is None:
             self._fill(t_ns, item)
+        elif restart:
+            self.counts["resets"] += 1
+            self._fill(t_ns, item)
         elif t_ns <= self._live[0]:
-            if self._live[0] - t_ns >= self.restart_jump_ns:
-                self.counts["resets"] += 1
-                self._fill(t_ns, item)
-            else:
-                self.counts["ignored_backwards"] += 1
+            self.counts["ignored_backwards"] += 1
         elif t_ns - self._last_commit_ns >= self.commit_period_ns:
             if self.slots > 1:
                 self._committed = self._committed[1:] + [(t_ns, item)]
@@ -73,3 +74,4 @@ class MemoryWindow(Generic[ItemT]):
 
     def reset(self) -> None:
         self._committed, self._live, self._last_commit_ns = [], None, None
+        self._clock.clear()

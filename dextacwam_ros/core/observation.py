@@ -57,14 +57,14 @@ def newest_pair(bufs: Sequence[StampBuffer[T]], names: Sequence[str], tol_ns: in
 
     Tries the newest item of each buffer as the reference, newest first.
     """
-    for b, n in zip(bufs, names):
+    for b, n in zip(bufs, names, strict=False):
         if len(b) == 0:
             raise ObservationIncomplete(n, "NO_DATA", "nothing received yet")
     refs = sorted({b.latest()[0] for b in bufs if b.latest() is not None}, reverse=True)  # type: ignore[index]
     last_err: ObservationIncomplete | None = None
     for t_ref in refs:
         try:
-            matched = [match_within(b, t_ref, tol_ns, n) for b, n in zip(bufs, names)]
+            matched = [match_within(b, t_ref, tol_ns, n) for b, n in zip(bufs, names, strict=False)]
         except ObservationIncomplete as exc:
             last_err = exc
             continue

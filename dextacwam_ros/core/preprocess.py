@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -10,6 +11,7 @@ from numpy.typing import NDArray
 
 from dextacwam_ros.core import se3
 from dextacwam_ros.core.errors import InputError
+from dextacwam_ros.core.params import param
 from dextacwam_ros.layout import Layout
 
 Array = NDArray[np.float64]
@@ -155,3 +157,14 @@ def state_token_row(state: Array, layout: Layout) -> Array:
         out[..., sa(f"{h}_rel_pose")] = eye9
     out[..., sa("state")] = s
     return out
+
+
+@dataclass
+class CameraIngestParams:
+    """camera_node parameters."""
+
+    cameras: list[str] = param(["head"], "camera views to ingest, in model order (as inference_node.cameras)")
+    transport: str = param("auto", "'raw' (sensor_msgs/Image), 'compressed' (CompressedImage) or 'auto' (both)",
+                           choices=("raw", "compressed", "auto"))
+    stale_after_s: float = param(0.5, "a camera with no frame for this long is STALE")
+    restart_jump_s: float = param(1.0, "a stamp this far backwards means the source restarted")

@@ -3,7 +3,8 @@
 The guided sampler itself is `dextacwam_ros.model.rtc_sampler`; this module holds what it needs
 from the executor side: the soft prefix mask W (d / s / H), the delay d from a measured latency,
 the re-anchoring of the previous chunk's leftover relative poses onto the new chunk's anchor, the
-guidance target in normalised action space, and the parameters (`RTCParams`, `SwitchPolicy`).
+guidance target in normalised action space, the parameters (`RTCParams`, `SwitchParams`, `SwitchPolicy`)
+and `PrefixGuide`, which remembers the chunk being played and builds the guidance for the next one.
 
 Symbols: H = chunk length (54), s = steps between the origins of the previous and the new chunk
 (the new chunk's step 0 is the previous chunk's step s), d = inference delay in steps (the new
@@ -23,6 +24,7 @@ from numpy.typing import NDArray
 
 from dextacwam_ros.core import se3
 from dextacwam_ros.core.errors import InputError, ParamError
+from dextacwam_ros.core.params import param
 from dextacwam_ros.layout import Layout
 
 Array = NDArray[np.float64]
@@ -36,9 +38,9 @@ class RTCParamError(ParamError):
 
 
 class SwitchPolicy(StrEnum):
-    """How the executor side goes from one chunk to the next."""
+    """How the stack goes from one chunk to the next (docs/executor.md §14.5)."""
 
-    NAIVE = "naive"  # switch at once
+    NAIVE = "naive"  # switch at the matched step, no blend
     BLEND = "blend"  # the executor's blend over `blend_steps` ticks (docs/executor.md §5)
     RTC = "rtc"  # guided sampling of the new chunk against the previous chunk's leftover prefix
 
@@ -55,6 +57,24 @@ def parse_switch_policy(value: object, name: str = "switch_policy") -> SwitchPol
         if p.value == key:
             return p
     raise RTCParamError(f"{name}: {value!r} is not a switch policy; expected one of {allowed}")
+
+
+@dataclass(frozen=True)
+class SwitchParams:
+    """The chunk switch policy: ONE parameter, read by the inference node and the executor node alike
+    (params/stack.yaml sets it once, under `/**`)."""
+
+    switch_policy: str = param(
+        "blend", "chunk switch: naive (switch at the matched step), blend (executor blends over blend_steps ticks), "
+        "rtc (the inference node inpaints the new chunk against the playing chunk's leftover; the executor "
+        "switches without blending)", choices=tuple(p.value for p in SwitchPolicy))
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "switch_policy", parse_switch_policy(self.switch_policy).value)
+
+    @property
+    def policy(self) -> SwitchPolicy:
+        return SwitchPolicy(self.switch_policy)
 
 
 def _int_param(name: str, value: object, lo: int | None = None) -> int:
@@ -129,14 +149,16 @@ def delay_steps(latency_s_quantile: float, period_s: float, max_steps: int | Non
 
 @dataclass(frozen=True)
 class RTCParams:
-    """RTC settings. beta: guidance weight clip β (10 for 10 flow steps, as LeRobot; Kinetix: 5 for 5 steps);
-    execution_horizon: nominal s (27 steps = the scheduler's 0.9 s cadence at 30 Hz); max_delay: the largest d
-    used (a larger measured d is clipped and flagged); schedule: mask schedule; chunk_len: H."""
+    """RTC settings (inference_node parameters `rtc.<field>` for beta, max_delay, schedule). beta: guidance
+    weight clip β (5 for the deployed 5 flow steps, as Kinetix; LeRobot: 10 for 10 steps); execution_horizon: nominal s
+    (27 steps = the scheduler's 0.9 s cadence at 30 Hz); max_delay: the largest d used (a larger measured d is
+    clipped and flagged); schedule: mask schedule; chunk_len: H."""
 
-    beta: float = 10.0
+    beta: float = param(5.0, "RTC guidance weight clip beta (Kinetix: 5 for 5 flow steps, LeRobot: 10 for 10; 0: no guidance)")
     execution_horizon: int = 27
-    max_delay: int = 20
-    schedule: str = "exp"
+    max_delay: int = param(20, "largest RTC delay d in steps; a larger measured delay is clipped and counted "
+                           "(rtc.delay_clipped)")
+    schedule: str = param("exp", "RTC soft mask schedule", choices=MASK_SCHEDULES)
     chunk_len: int = 54
 
     def __post_init__(self) -> None:
@@ -239,8 +261,9 @@ def rtc_target(
     normalize: Callable[[Array], Array],
 ) -> Array:
     """Guidance target Y [H, A] (float32, normalised action space) for a new chunk starting s steps after the
-    previous one: rows 0 … H−s−1 are the previous chunk's rows s … H−1, re-anchored and normalised
-    (`normalize`, e.g. NormStats.normalize_action); rows H−s … H−1 are 0 (soft_mask gives them weight 0)."""
+    previous one: rows 0 … H−s−1 are the previous chunk's rows s … H−1, re-anchored and normalised as rows of
+    an [H, A] chunk (`normalize`, e.g. NormStats.normalize_chunk); rows H−s … H−1 are 0 (soft_mask gives them
+    weight 0)."""
     a = np.asarray(prev_actions_raw, dtype=np.float64)
     H = layout.chunk_len
     if a.ndim != 2 or a.shape[0] != H:
@@ -251,18 +274,95 @@ def rtc_target(
     left = reanchor_action_prefix(a[s:], T_prev, T_new, layout)
     y = np.zeros((H, a.shape[1]), dtype=np.float32)
     if left.shape[0]:
-        yn = np.asarray(normalize(left), dtype=np.float32)
-        if yn.shape != left.shape:
-            raise InputError(f"normalize returned shape {yn.shape}; expected {left.shape}")
-        y[: left.shape[0]] = yn
+        # normalised as a whole chunk, so row i gets the stats of step i (per-step stats) of the new chunk
+        full = np.concatenate([left, np.broadcast_to(left[-1:], (s, a.shape[1]))]) if s else left
+        yn = np.asarray(normalize(full), dtype=np.float32)
+        if yn.shape != (H, a.shape[1]):
+            raise InputError(f"normalize returned shape {yn.shape}; expected {(H, a.shape[1])}")
+        y[: left.shape[0]] = yn[: left.shape[0]]
     return y
+
+
+class Guidance(NamedTuple):
+    """What the guided sampler needs for one new chunk: target rows [H − s, A] (normalised float32, row i for the
+    new chunk's step i), weights W [H], the horizon s and the delay d (`delay.steps`; `delay.clipped` flags a
+    measured delay the mask could not honour)."""
+
+    target: NDArray[np.float32]
+    weights: Array
+    s: int
+    delay: DelaySteps
+
+
+class PrefixGuide:
+    """The RTC bookkeeping of the inference side: the chunk the executor is playing (its raw actions, origin t0
+    and per-hand anchors) and, for the next observation, the guidance against its still-to-execute prefix.
+
+    remember(...) after each published chunk; guidance(t0, anchors, delay_s) for the next one returns None (with
+    `last_reason`) when there is nothing to guide against: no previous chunk ("no_previous"), a clock that went
+    back ("restart", which forgets it) or a previous chunk with no step left at t0 ("no_leftover"). `counters`
+    counts each outcome and the clipped delays.
+    """
+
+    REASONS = ("guided", "no_previous", "restart", "no_leftover", "delay_clipped")
+
+    def __init__(self, layout: Layout, params: RTCParams, normalize: Callable[[Array], Array]) -> None:
+        if params.chunk_len != layout.chunk_len:
+            raise RTCParamError(f"RTCParams.chunk_len = {params.chunk_len}; the layout's chunk is {layout.chunk_len}")
+        self.layout = layout
+        self.params = params
+        self.normalize = normalize
+        self.period_ns = layout.period_ns
+        self.counters: dict[str, int] = {k: 0 for k in self.REASONS}
+        self.last_reason = ""
+        self.reset()
+
+    def reset(self) -> None:
+        self._prev: tuple[Array, int, Array] | None = None
+
+    def remember(self, actions_raw: Array, t0_ns: int, anchors: Array) -> None:
+        """The chunk just published (raw, denormalised [H, A]; t0; anchors [n_hands, 4, 4]): the next one's target."""
+        a = np.asarray(actions_raw, dtype=np.float64)
+        H, A = self.layout.chunk_len, self.layout.action.width
+        if a.shape != (H, A):
+            raise InputError(f"actions_raw: shape {a.shape}; expected ({H}, {A})")
+        T = _check_anchors("anchors", anchors, len(self.layout.hands))
+        self._prev = (a.copy(), int(t0_ns), T.copy())
+
+    def guidance(self, t0_ns: int, anchors: Array, delay_s: float) -> Guidance | None:
+        """Guidance for a new chunk with origin t0_ns and anchors [n_hands, 4, 4], d from the measured delay_s."""
+        if self._prev is None:
+            return self._none("no_previous")
+        prev, t0_prev, T_prev = self._prev
+        H, P = self.layout.chunk_len, self.period_ns
+        s = (int(t0_ns) - t0_prev + P // 2) // P  # the new chunk's step 0 is the previous chunk's step s
+        if s < 1:
+            self.reset()
+            return self._none("restart")
+        if s >= H:
+            return self._none("no_leftover")
+        d = self.params.delay(delay_s, P / 1e9, s)
+        if d.clipped:
+            self.counters["delay_clipped"] += 1
+        y = rtc_target(prev, s, T_prev, anchors, self.layout, self.normalize)[: H - s]
+        self.counters["guided"] += 1
+        self.last_reason = "guided"
+        return Guidance(y, soft_mask(H, s, d.steps, self.params.schedule), s, d)
+
+    def _none(self, reason: str) -> None:
+        self.counters[reason] += 1
+        self.last_reason = reason
+        return None
 
 
 __all__ = [
     "MASK_SCHEDULES",
     "DelaySteps",
+    "Guidance",
+    "PrefixGuide",
     "RTCParamError",
     "RTCParams",
+    "SwitchParams",
     "SwitchPolicy",
     "check_horizon",
     "delay_steps",

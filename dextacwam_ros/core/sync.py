@@ -1,9 +1,8 @@
-"""Per-stream stamp buffers, nearest-stamp lookup, 5-finger hand assembly, latest-only mailbox."""
+"""Per-stream stamp buffers, nearest-stamp lookup, 5-finger hand assembly."""
 
 from __future__ import annotations
 
 import bisect
-import threading
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -120,25 +119,3 @@ class HandAssembler(Generic[ItemT]):
         self.counts["assembled"] += 1
         return HandFrames(True, tuple(frames), tuple(stamps), "", ())
 
-
-class LatestSlot(Generic[ItemT]):
-    """Thread-safe single-item mailbox: put() overwrites (counted as a drop), take() empties it."""
-
-    def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self._item: ItemT | None = None
-        self._full = False
-        self.puts = 0
-        self.dropped = 0
-
-    def put(self, item: ItemT) -> None:
-        with self._lock:
-            if self._full:
-                self.dropped += 1
-            self._item, self._full = item, True
-            self.puts += 1
-
-    def take(self) -> ItemT | None:
-        with self._lock:
-            item, self._item, self._full = self._item, None, False
-            return item

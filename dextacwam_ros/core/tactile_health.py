@@ -12,6 +12,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dextacwam_ros.core.errors import InputError, ParamError
+from dextacwam_ros.core.params import param
+from dextacwam_ros.core.stamp_order import RestartWatch
 
 
 class HealthState(IntEnum):
@@ -45,7 +47,7 @@ class FingerHealthParams:
     max_blank_before_first: int = 15
     recover_frames: int = 3  # consecutive live frames to leave UNAVAILABLE / FROZEN / STALE
     frozen_frames: int = 30  # identical consecutive live frames beyond this -> FROZEN (0 = off)
-    stale_timeout_ns: int = 250_000_000
+    stale_timeout_ns: int = 500_000_000  # longer than ingestion may wait behind the model worker
     restart_jump_ns: int = 1_000_000_000
 
     @classmethod
@@ -72,6 +74,7 @@ class FingerHealth:
         self.params = params or FingerHealthParams()
         self.counts: dict[str, int] = {"frames": 0, "blank": 0, "filled": 0, "frozen": 0, "resets": 0, "stale_events": 0}
         self._first_query_ns: int | None = None
+        self._clock = RestartWatch(self.params.restart_jump_ns)
         self._reset()
 
     def _reset(self) -> None:
@@ -107,7 +110,7 @@ class FingerHealth:
             raise InputError("tactile frame: contains non-finite values")
         p = self.params
         t_ns = int(t_ns)
-        if self._last_msg_ns is not None and self._last_msg_ns - t_ns >= p.restart_jump_ns:
+        if self._clock.observe(t_ns):
             self.counts["resets"] += 1
             self._reset()
         if self._last_msg_ns is not None and t_ns - self._last_msg_ns > p.stale_timeout_ns:
@@ -222,3 +225,29 @@ class HandHealth:
         for f, fh in self.finger.items():
             out.update({f"{f}.{k}": v for k, v in fh.detail(now_ns).items()})
         return out
+
+
+@dataclass
+class TactileIngestParams:
+    """tactile_node parameters (`health.*` configure every fingertip's FingerHealth)."""
+
+    transport: str = param("auto", "'raw' (mono8 Image), 'compressed' (CompressedImage) or 'auto' (both)",
+                           choices=("raw", "compressed", "auto"))
+    finger_sync_tol_s: float = param(0.016, "max stamp spread of the five fingers of one published stack")
+
+
+@dataclass
+class HealthParamsS:
+    """tactile_node `health.<field>`: FingerHealthParams with the timeout in seconds."""
+
+    max_fill: int = param(FingerHealthParams.max_fill, "blank frames inside a live stream filled with the last good frame")
+    max_blank_before_first: int = param(FingerHealthParams.max_blank_before_first, "blanks before the first good frame -> unavailable")
+    recover_frames: int = param(FingerHealthParams.recover_frames, "consecutive live frames needed to recover")
+    frozen_frames: int = param(FingerHealthParams.frozen_frames, "identical consecutive frames -> FROZEN (0: off)")
+    stale_timeout_s: float = param(FingerHealthParams.stale_timeout_ns / 1e9, "no frame for this long -> STALE (longer than "
+                                   "ingestion may wait behind the model worker)")
+
+    def to_params(self) -> FingerHealthParams:
+        return FingerHealthParams(max_fill=self.max_fill, max_blank_before_first=self.max_blank_before_first,
+                                  recover_frames=self.recover_frames, frozen_frames=self.frozen_frames,
+                                  stale_timeout_ns=int(self.stale_timeout_s * 1e9))

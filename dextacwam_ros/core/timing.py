@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 
 from dextacwam_ros.core.errors import InputError, ParamError
+from dextacwam_ros.core.stamp_order import RestartWatch
 
 
 class PeriodicSchedule:
@@ -35,11 +36,10 @@ class PeriodicSchedule:
         self.early_tolerance_ns = self.period_ns // 10 if early_tolerance_ns is None else int(early_tolerance_ns)
         if not 0 <= self.early_tolerance_ns < self.period_ns:
             raise ParamError(f"PeriodicSchedule: early_tolerance_ns must be in [0, period), got {early_tolerance_ns}")
-        self.restart_jump_ns = int(restart_jump_ns)
+        self._clock = RestartWatch(restart_jump_ns)
         self.tick_index = -1  # index of the last consumed tick; -1 before the first
         self.ticks = 0
         self.missed_total = 0
-        self.restarts = 0
 
     def tick_time_ns(self, k: int) -> int:
         """Time of tick k on the grid."""
@@ -57,19 +57,19 @@ class PeriodicSchedule:
 
     def is_due(self, now_ns: int) -> bool:
         """True when advance(now_ns) would consume a tick (or restart the grid)."""
-        return self._backwards(now_ns) or now_ns + self.early_tolerance_ns >= self.next_deadline_ns()
+        return self._clock.is_restart(now_ns) or now_ns + self.early_tolerance_ns >= self.next_deadline_ns()
 
-    def _backwards(self, now_ns: int) -> bool:
-        return self.tick_index >= 0 and self.current_tick_ns() - now_ns >= self.restart_jump_ns
+    @property
+    def restarts(self) -> int:
+        return self._clock.restarts
 
     def advance(self, now_ns: int) -> int:
         """Consume the tick for now; return how many ticks were skipped (0 on time, -1 if none due)."""
         now_ns = int(now_ns)
-        if self._backwards(now_ns):
+        if self._clock.observe(now_ns):
             self.start_ns = now_ns
             self.tick_index = 0
             self.ticks += 1
-            self.restarts += 1
             return 0
         k = (now_ns + self.early_tolerance_ns - self.start_ns) // self.period_ns
         if k <= self.tick_index:
@@ -87,6 +87,17 @@ class PeriodicSchedule:
     def sleep_ns(self, now_ns: int) -> int:
         """How long to wait from now until the next tick (0 if it is already due)."""
         return max(0, self.next_deadline_ns() - int(now_ns))
+
+
+def summarize(values: Iterable[float] | np.ndarray, percentiles: Sequence[float] = (50.0, 95.0, 99.0)) -> dict[str, float]:
+    """{count, mean, max, p<q> for each q} of the values (`p50`, `p99.9`); the statistics are NaN when there
+    are none. The one percentile summary of the project's timing figures (nodes, replay, benchmarks)."""
+    a = np.asarray(values if isinstance(values, np.ndarray) else np.fromiter(values, dtype=np.float64), dtype=np.float64).ravel()
+    names = [f"p{q:g}" for q in percentiles]
+    if a.size == 0:
+        return {"count": 0.0, "mean": math.nan, "max": math.nan, **{n: math.nan for n in names}}
+    ps = np.percentile(a, list(percentiles)) if names else []
+    return {"count": float(a.size), "mean": float(a.mean()), "max": float(a.max()), **{n: float(v) for n, v in zip(names, ps, strict=True)}}
 
 
 class RollingStats:
@@ -116,9 +127,7 @@ class RollingStats:
         return len(self._values)
 
     def _pct(self, q: float) -> float:
-        if not self._values:
-            return math.nan
-        return float(np.percentile(np.fromiter(self._values, dtype=np.float64), q))
+        return summarize(self._values, (q,))[f"p{q:g}"]
 
     @property
     def p50(self) -> float:
@@ -146,20 +155,9 @@ class RollingStats:
 
     def summary(self, prefix: str) -> dict[str, float]:
         """{prefix.p50, .p95, .p99, .max, .mean, .count}; statistics are NaN while empty."""
-        if self._values:
-            arr = np.fromiter(self._values, dtype=np.float64)
-            p50, p95, p99 = (float(x) for x in np.percentile(arr, [50.0, 95.0, 99.0]))
-            mx, mean = float(arr.max()), float(arr.mean())
-        else:
-            p50 = p95 = p99 = mx = mean = math.nan
-        return {
-            f"{prefix}.p50": p50,
-            f"{prefix}.p95": p95,
-            f"{prefix}.p99": p99,
-            f"{prefix}.max": mx,
-            f"{prefix}.mean": mean,
-            f"{prefix}.count": float(self.count),
-        }
+        s = summarize(self._values)
+        s["count"] = float(self.count)  # lifetime, not the window
+        return {f"{prefix}.{k}": s[k] for k in ("p50", "p95", "p99", "max", "mean", "count")}
 
 
 class LatencyMonitor:

@@ -94,6 +94,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=d.stats_max_rows,
         help=f"rows sampled for the percentiles per key (default {d.stats_max_rows})",
     )
+    b.add_argument(
+        "--action-norm",
+        choices=("per_dim", "per_step"),
+        default=d.action_norm,
+        help=f"action chunk normalisation the checkpoints embed (default {d.action_norm})",
+    )
     b.add_argument("--skip-bad", action="store_true", help="record a bad bag in the manifest and go on")
     b.add_argument("--overwrite", action="store_true", help="replace an existing dataset directory")
     b.add_argument("--no-progress", action="store_true")
@@ -148,6 +154,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             ref_frames=args.ref_frames,
             val_fraction=args.val_fraction,
             seed=args.seed,
+            action_norm=args.action_norm,
             val_bags=args.val_bags,
             eval_only=args.eval_only,
             stats_max_rows=args.stats_max_rows,

@@ -124,7 +124,11 @@ def compute_stats(
     hand_w = layout.state.width_of(f"{layout.hands[0]}_hand_joints")
     st_hand = RunningStats(hand_w)
     st_action = RunningStats(layout.action.width, math.ceil(n_rows_action / params.stats_max_rows))
-    keys: dict[str, RunningStats] = {"state": st_state, "action": st_action, "hand_pose": st_hand}
+    # per chunk step: one row per full chunk, H * A wide; the percentile sample holds as many values as st_action's
+    n_full = sum(int(np.sum(a + L <= e["n_frames"])) for a, e in zip(anchors, episodes, strict=True))
+    st_step = RunningStats(L * layout.action.width, math.ceil(n_full * L / params.stats_max_rows))
+    keys: dict[str, RunningStats] = {"state": st_state, "action": st_action, "action_step": st_step,
+                                     "hand_pose": st_hand}
     if params.flow:
         gh, gw = params.flow_grid_hw
         n_flow = sum(e["n_frames"] for e in episodes) * layout.n_fingers_total * gh * gw
@@ -142,10 +146,11 @@ def compute_stats(
         for i in range(0, anc.size, _STATS_BATCH):
             a, m = action_chunks(arrays, anc[i : i + _STATS_BATCH], layout)
             st_action.update(a[m])
+            st_step.update(a[m.all(axis=1)].reshape(-1, L * layout.action.width))
         if params.flow:
             fl = np.asarray(rd.array("tactile_flow"))  # [n, 10, 3, gh, gw]
             keys["tactile_flow"].update(np.moveaxis(fl, 2, -1).reshape(-1, 3))
-    return DatasetStats({k: s.result(params.std_floor, params.spread_floor) for k, s in keys.items()})
+    return DatasetStats({k: s.result(params.std_floor, params.spread_floor) for k, s in keys.items() if s.n})
 
 
 def _prepare_out(out: Path, overwrite: bool) -> Path:

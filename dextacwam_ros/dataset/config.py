@@ -95,6 +95,9 @@ class BuildParams:
     would otherwise blow it up); spread_floor: smallest q99 - q01 (the interval is widened symmetrically).
     Reference-frame rule for the flow: the first ref_frames frames whose fingertip force |f| <= ref_force_n, per
     finger, median-combined; fingers never that free use their ref_frames lowest-force frames.
+    action_norm: how training normalises action chunks: "per_dim" (the authors': one q01/q99 per dimension) or
+    "per_step" (one per chunk step and dimension; docs/architecture.md, "Per-step action stats"). Both tables
+    are always in the stats; this picks the one the checkpoints embed.
     """
 
     cameras: tuple[str, ...] | None = None
@@ -115,6 +118,7 @@ class BuildParams:
     val_bags: tuple[str, ...] | None = None
     eval_only: bool = False  # every bag in the validation split (a held-out evaluation set)
     stats_max_rows: int = 300_000
+    action_norm: str = "per_dim"
     window: WindowSpec = field(default_factory=WindowSpec)
 
     def resolved(self, layout: Layout) -> BuildParams:
@@ -141,6 +145,7 @@ class BuildParams:
             "std_floor": p.std_floor > 0,
             "spread_floor": p.spread_floor >= 0,
             "flow_method": p.flow_method in ("dis", "farneback"),
+            "action_norm": p.action_norm in ("per_dim", "per_step"),
             "ref_frames": p.ref_frames >= 1,
             "ref_force_n": p.ref_force_n >= 0,
             "val_fraction": 0 <= p.val_fraction < 1,

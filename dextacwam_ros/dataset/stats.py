@@ -150,8 +150,9 @@ class KeyStats:
 
 @dataclass(frozen=True)
 class DatasetStats:
-    """The manifest's `stats`: state [90], action [226] (relative chunks), hand_pose [22] (both hands pooled),
-    tactile_flow [3] (dx, dy, div pooled over fingers and cells)."""
+    """The manifest's `stats`: state [90], action [226] (relative chunks), action_step [54 * 226] (the same rows
+    per chunk step, full chunks only), hand_pose [22] (both hands pooled), tactile_flow [3] (dx, dy, div pooled
+    over fingers and cells)."""
 
     keys: dict[str, KeyStats]
 
@@ -170,14 +171,22 @@ class DatasetStats:
     def hand_pose(self) -> KeyStats:
         return self.keys["hand_pose"]
 
-    def norm_arrays(self) -> dict[str, F64]:
-        """q01/q99 arrays under the names `dextacwam_ros.model.NormStats.from_arrays` takes."""
-        return {
+    def norm_arrays(self, per_step: bool = False) -> dict[str, F64]:
+        """q01/q99 arrays under the names `dextacwam_ros.model.NormStats.from_arrays` takes; with per_step, also
+        the per-chunk-step table (`action_step`, flattened [H * A] in the manifest) as chunk_q01/q99 [H, A]."""
+        out = {
             "state_q01": self.state.q01,
             "state_q99": self.state.q99,
             "action_q01": self.action.q01,
             "action_q99": self.action.q99,
         }
+        if per_step:
+            if "action_step" not in self.keys:
+                raise KeyError("action_step: this dataset has no per-step action stats (rebuild it)")
+            a = self.action.q01.size
+            out["chunk_q01"] = self.keys["action_step"].q01.reshape(-1, a)
+            out["chunk_q99"] = self.keys["action_step"].q99.reshape(-1, a)
+        return out
 
     def to_json(self) -> dict[str, Any]:
         return {k: v.to_json() for k, v in self.keys.items()}

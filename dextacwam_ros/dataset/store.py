@@ -41,8 +41,8 @@ class Window:
 
     memory: [n_memory] frame indices (oldest first, last = t); future: [9] frame indices (clamped) + future_mask;
     chunk: raw 54 x 226 relative action rows with mask; actions_norm: the rows quantile-normalised with the
-    dataset's action stats (to about [-1, 1]); state [90] raw and state_norm; hand_pose [n_hands, 22] raw and
-    hand_pose_z (z-scored with the pooled hand-pose stats).
+    dataset's action stats (to about [-1, 1]; per chunk step when its action_norm is per_step); state [90] raw
+    and state_norm; hand_pose [n_hands, 22] raw and hand_pose_z (z-scored with the pooled hand-pose stats).
     """
 
     episode: str
@@ -140,6 +140,12 @@ class EpisodeView:
             raise IndexError(f"{self.id}: anchor {t} outside [0, {self.n_frames - 1}]")
         return action_chunk({k: self.array(k) for k in CHUNK_SOURCES}, int(t), self.store.layout)
 
+    def _normalise_chunk(self, actions: np.ndarray) -> NDArray[np.float32]:
+        st = self.store.stats
+        if self.store.action_norm == "per_step":
+            return st["action_step"].to_unit(np.asarray(actions).reshape(-1)).reshape(np.shape(actions))
+        return st.action.to_unit(actions)
+
     def window(
         self, t: int, n_memory: int | None = None, mode: str = "uniform", rng: np.random.Generator | None = None
     ) -> Window:
@@ -155,7 +161,7 @@ class EpisodeView:
             fut,
             fmask,
             ch,
-            st.action.to_unit(ch.actions),
+            self._normalise_chunk(ch.actions),
             st.state.to_unit(ch.state),
             hp,
             st.hand_pose.zscore(hp),
@@ -177,6 +183,15 @@ class DatasetStore:
     @property
     def window(self) -> WindowSpec:
         return self.window_spec
+
+    @property
+    def action_norm(self) -> str:
+        """"per_dim" or "per_step": how action chunks are normalised (BuildParams.action_norm)."""
+        return str(self.manifest.get("params", {}).get("action_norm", "per_dim"))
+
+    def norm_arrays(self) -> dict[str, Any]:
+        """The q01/q99 arrays of `dextacwam_ros.model.NormStats.from_arrays`, per step when action_norm says so."""
+        return self.stats.norm_arrays(per_step=self.action_norm == "per_step")
 
     @property
     def split(self) -> dict[str, Any]:

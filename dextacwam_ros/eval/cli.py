@@ -163,7 +163,7 @@ def window_anchors(ep: EpisodeView, stride: int) -> tuple[list[int], list[int]]:
 
 # ---- the evaluation --------------------------------------------------------------------------------------------
 def _norm_stats(stats: NormStats | None, store: DatasetStore, notes: list[str]) -> tuple[NormStats, str]:
-    ds = NormStats.from_arrays(store.stats.norm_arrays())
+    ds = NormStats.from_arrays(store.norm_arrays())
     if stats is None:
         notes.append("the checkpoint carries no norm stats: actions are (de)normalised with the dataset's quantiles")
         return ds, "dataset (checkpoint has none)"
@@ -352,7 +352,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         for t in anchors:
             w = ep.window(t, mode="uniform")
             true_raw, mask = w.chunk.actions, w.chunk.mask
-            true_norm = stats.normalize_action(true_raw)
+            true_norm = stats.normalize_chunk(true_raw)
             for name, m in models.items():
                 lat = window_latents(m, ep, w, cams, with_future=bool(args.world_model and name == "model"))
                 obs = observation_from_window(
@@ -360,7 +360,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
                 )
                 a_norm = predictors[name].predict(obs).actions.astype(np.float64)
                 acc[name].add(
-                    M.action_step_errors(stats.denormalize_action(a_norm), true_raw, a_norm, true_norm, lay),
+                    M.action_step_errors(stats.denormalize_chunk(a_norm), true_raw, a_norm, true_norm, lay),
                     mask,
                     ep.id,
                 )
@@ -370,11 +370,11 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
                     _tactile_window(m, ep, w, tac_acc)
             hold = M.hold_last_chunk(w.chunk.state, lay)
             acc["hold_last"].add(
-                M.action_step_errors(hold, true_raw, stats.normalize_action(hold), true_norm, lay), mask, ep.id
+                M.action_step_errors(hold, true_raw, stats.normalize_chunk(hold), true_norm, lay), mask, ep.id
             )
             mid_n = np.zeros_like(true_norm)
             acc["mid_range"].add(
-                M.action_step_errors(stats.denormalize_action(mid_n), true_raw, mid_n, true_norm, lay), mask, ep.id
+                M.action_step_errors(stats.denormalize_chunk(mid_n), true_raw, mid_n, true_norm, lay), mask, ep.id
             )
             evaluated += 1
     if evaluated == 0:

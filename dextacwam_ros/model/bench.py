@@ -13,9 +13,9 @@ import resource
 import time
 from collections.abc import Callable
 
-import numpy as np
 import torch
 
+from dextacwam_ros.core.timing import summarize
 from dextacwam_ros.model.config import ModelConfig, load_model_config
 from dextacwam_ros.model.dextacwam import DexTacWAM, build_model
 from dextacwam_ros.model.observation import Observation
@@ -30,12 +30,12 @@ def peak_rss_mib() -> float:
 
 
 def p50(xs: list[float]) -> float:
-    return float(np.percentile(np.asarray(xs), 50))
+    return summarize(xs, (50.0,))["p50"]
 
 
 def pct(xs: list[float]) -> str:
-    a = np.asarray(xs)
-    return f"p50 {np.percentile(a, 50):7.1f} ms  p95 {np.percentile(a, 95):7.1f} ms"
+    s = summarize(xs, (50.0, 95.0))
+    return f"p50 {s['p50']:7.1f} ms  p95 {s['p95']:7.1f} ms"
 
 
 def deployment_step(cfg: ModelConfig, model: DexTacWAM) -> Callable[[], dict[str, float]]:

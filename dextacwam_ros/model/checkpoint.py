@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import logging
 import struct
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -12,10 +13,11 @@ from typing import Any
 import torch
 from safetensors import safe_open
 from safetensors.torch import save_file
+from torch import nn
 
 from dextacwam_ros.model.config import ModelConfig, config_from_dict
 from dextacwam_ros.model.dextacwam import DexTacWAM, build_model
-from dextacwam_ros.model.errors import CheckpointError, ModelConfigError, NormStatsError
+from dextacwam_ros.model.errors import CheckpointError, ModelConfigError, ModelError, NormStatsError
 from dextacwam_ros.model.norm_stats import NormStats
 
 log = logging.getLogger(__name__)
@@ -110,14 +112,23 @@ def save_checkpoint(path: str | Path, model: DexTacWAM, stats: NormStats | None 
     save_file(tensors, str(path), metadata=meta)
 
 
-def load_checkpoint(
-    path: str | Path, strict: bool = True, config: ModelConfig | None = None, device: str | torch.device = "cpu"
-) -> tuple[DexTacWAM, NormStats | None, CheckpointInfo]:
-    """Load (model, stats or None, info); strict: any missing/unexpected/mis-shaped key is an error.
+class NotLoaded(nn.Module):
+    """Stands in for a sub-module a process does not load (load_checkpoint(skip=...)); calling it says so."""
 
-    `config`, when given, is the config the caller expects: structural differences are refused.
-    """
-    p = Path(path)
+    def __init__(self, name: str) -> None:
+        super().__init__()
+        self.name = name
+
+    def forward(self, *_args: Any, **_kw: Any) -> Any:
+        raise ModelError(f"{self.name} is not loaded in this process (the checkpoint was read without it)")
+
+
+def _under(key: str, prefixes: Sequence[str]) -> bool:
+    return any(key == p or key.startswith(p + ".") for p in prefixes)
+
+
+def _open(p: Path, config: ModelConfig | None) -> tuple[Any, dict[str, str], ModelConfig]:
+    """The open safetensors file, its metadata and its embedded config (checked against `config`)."""
     refuse_non_safetensors(p)
     try:
         fh = safe_open(str(p), framework="pt", device="cpu")
@@ -134,11 +145,66 @@ def load_checkpoint(
         diffs = config_differences(cfg, config)
         if diffs:
             raise CheckpointError(f"{p}: checkpoint config does not match the expected config: " + "; ".join(diffs))
-    cfg = cfg.replace(vae={"path": None})  # the weights come from this file
+    return fh, meta, cfg.replace(vae={"path": None})  # the weights come from this file
 
+
+def _stats(p: Path, fh: Any, meta: dict[str, str]) -> NormStats | None:
+    if meta.get("has_norm_stats") != "1":
+        return None
+    arrays = {k: fh.get_tensor(k).numpy() for k in fh.keys() if k.startswith(STATS_PREFIX)}
+    try:
+        return NormStats.from_arrays(arrays, prefix=STATS_PREFIX)
+    except NormStatsError as exc:
+        raise CheckpointError(f"{p}: norm stats invalid: {exc}") from None
+
+
+def read_parts(
+    path: str | Path, parts: Sequence[str], config: ModelConfig | None = None
+) -> tuple[ModelConfig, dict[str, torch.Tensor], NormStats | None, CheckpointInfo]:
+    """Read only the model tensors under `parts` (sub-module names, e.g. "compressor", "vae.encoder"):
+    (config, {key without the "model." prefix: tensor as stored}, stats or None, info).
+
+    safetensors reads each tensor on its own, so the rest of the file is never loaded. A part with no
+    tensor in the file is an error naming it.
+    """
+    p = Path(path)
+    fh, meta, cfg = _open(p, config)
+    wanted = {k[len(MODEL_PREFIX):]: k for k in fh.keys() if k.startswith(MODEL_PREFIX) and _under(k[len(MODEL_PREFIX):], parts)}
+    empty = [part for part in parts if not any(_under(k, (part,)) for k in wanted)]
+    if empty:
+        raise CheckpointError(f"{p}: no tensors for {empty} (looked for model.<part>.*)")
+    tensors = {k: fh.get_tensor(full) for k, full in wanted.items()}
+    stats = _stats(p, fh, meta)
+    info = CheckpointInfo(path=str(p), config_name=cfg.name, n_tensors=len(tensors), has_norm_stats=stats is not None,
+                          vae_source=f"loaded from checkpoint {p} (saved: {meta.get('vae_source', '?')})")
+    return cfg, tensors, stats, info
+
+
+def load_checkpoint(
+    path: str | Path,
+    strict: bool = True,
+    config: ModelConfig | None = None,
+    device: str | torch.device = "cpu",
+    skip: Sequence[str] = (),
+) -> tuple[DexTacWAM, NormStats | None, CheckpointInfo]:
+    """Load (model, stats or None, info); strict: any missing/unexpected/mis-shaped key is an error.
+
+    `config`, when given, is the config the caller expects: structural differences are refused.
+    `skip`: sub-modules this process never runs (e.g. ("compressor", "vae.decoder") in the inference
+    node); their tensors are not read and they are replaced by NotLoaded, which holds no weights.
+    """
+    p = Path(path)
+    fh, meta, cfg = _open(p, config)
     keys = list(fh.keys())
     model_keys = {k[len(MODEL_PREFIX):]: k for k in keys if k.startswith(MODEL_PREFIX)}
     model = build_model(cfg, seed=0, device="cpu")
+    for name in skip:
+        parent, _, leaf = name.rpartition(".")
+        holder = model.get_submodule(parent) if parent else model
+        if not isinstance(getattr(holder, leaf, None), nn.Module):
+            raise CheckpointError(f"skip: {name!r} is not a sub-module of the model")
+        setattr(holder, leaf, NotLoaded(name))
+    model_keys = {k: v for k, v in model_keys.items() if not _under(k, skip)}
     own = model.state_dict()
     missing = sorted(set(own) - set(model_keys))
     unexpected = sorted(set(model_keys) - set(own)) + sorted(
@@ -160,13 +226,7 @@ def load_checkpoint(
             f"{len(unexpected)} unexpected {unexpected[:20]}, {len(mismatched)} mis-shaped {mismatched[:20]}"
         )
     model.load_state_dict(sd, strict=False)
-    stats = None
-    if meta.get("has_norm_stats") == "1":
-        arrays = {k: fh.get_tensor(k).numpy() for k in keys if k.startswith(STATS_PREFIX)}
-        try:
-            stats = NormStats.from_arrays(arrays, prefix=STATS_PREFIX)
-        except NormStatsError as exc:
-            raise CheckpointError(f"{p}: norm stats invalid: {exc}") from None
+    stats = _stats(p, fh, meta)
     model.vae_source = f"loaded from checkpoint {p} (saved: {meta.get('vae_source', '?')})"
     model = model.to(device).eval()
     info = CheckpointInfo(

@@ -40,7 +40,7 @@ def as_uint8_tensor(name: str, value: Any, shape: tuple[int, ...]) -> torch.Tens
         raise ObservationError(f"{name}: expected a torch.Tensor or numpy array, got {type(value).__name__}")
     if value.dtype != torch.uint8:
         raise ObservationError(f"{name}: dtype {value.dtype}; expected torch.uint8, shape {list(shape)}")
-    if len(value.shape) != len(shape) or any(s != -1 and v != s for v, s in zip(value.shape, shape)):
+    if len(value.shape) != len(shape) or any(s != -1 and v != s for v, s in zip(value.shape, shape, strict=True)):
         want = ["N" if s == -1 else s for s in shape]
         raise ObservationError(f"{name}: shape {list(value.shape)}; expected {want}")
     return value

@@ -6,24 +6,32 @@
 from __future__ import annotations
 
 import json
-import os
 import sys
 import threading
 import time
 from pathlib import Path
 from typing import Any
 
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
 from dextacwam_ros.bagio import BagError
+from dextacwam_ros.core import realtime
+from dextacwam_ros.core.errors import ParamError
 from dextacwam_ros.layout import load_layout
+from dextacwam_ros.nodes.common import declare_configs
 from dextacwam_ros.nodes.runner import run_node
 from dextacwam_ros.replay import (
-    Player, Progress, ReplayConfig, ReplayConfigError, ReplayError, Timeline, parse_remap, qos_for,
+    Player,
+    Progress,
+    ReplayConfigError,
+    ReplayError,
+    ReplayMessageError,
+    ReplayParams,
+    Timeline,
+    qos_for,
 )
 from msg_adapters import RclpyFactory, ns_to_time
 
@@ -43,30 +51,12 @@ class BagReplayNode(Node):
 
     def __init__(self) -> None:
         super().__init__("bag_replay")
-        p = self._param
-        bag = p("bag", "", "bag directory or .mcap/.db3 file (required)")
-        if not bag:
-            raise SystemExit("bag_replay: parameter 'bag' is required (--ros-args -p bag:=path/to/bag)")
-        cfg = ReplayConfig(
-            rate=float(p("rate", 1.0, "playback speed factor")),
-            loop=bool(p("loop", False, "restart at the end (stamps keep moving forward when restamping)")),
-            start_offset_s=float(p("start_offset_s", 0.0, "skip this many seconds at the bag's start")),
-            topics=tuple(t for t in p("topics", [""], "topics to replay (empty: all)") if t),
-            remap=parse_remap(p("remap", [""], "remap rules '/from:=/to'")),
-            restamp=bool(p("restamp", True, "header.stamp := the replay clock (the original stays in the bag)")),
-            publish_clock=bool(p("publish_clock", False, "publish rosgraph_msgs/Clock on /clock")),
-        )
-        clock_hz = float(p("clock_rate_hz", 100.0, "/clock publish rate"))
-        self.progress_period_s = float(p("progress_period_s", 2.0, "seconds between progress log lines"))
-        self.start_delay_s = float(p("start_delay_s", 1.0, "wait this long for discovery before the first message"))
-        self.wait_subs_s = float(p("wait_for_subscribers_s", 0.0, "before starting, wait up to this long until every topic has a subscriber"))
-        self.report_path = str(p("report_path", "", "write the lateness report as JSON here (optional)"))
-        self.late_threshold_ms = float(p("late_threshold_ms", 5.0, "lateness counted as late in the report"))
-        self.drain_timeout_s = float(p("drain_timeout_s", 2.0, "at the end, wait this long for subscribers to acknowledge"))
-        self.priority = int(p("priority", 30, "SCHED_FIFO priority of the publishing thread (0: normal scheduling)"))
-        layout_file = str(p("layout_file", "", "layout YAML (for the recording rate)"))
-        lay = load_layout(layout_file or None)
-        self.player = Player(bag, cfg, lay.period_ns, self._publish)
+        self.p = p = declare_configs(self)[ReplayParams]
+        cfg = p.config()
+        lay = load_layout(p.layout_file or None)
+        bag = p.bag
+        self.player = Player(bag, cfg, lay.period_ns, self._publish, late_threshold_ms=p.late_threshold_ms,
+                             on_bad_message=self._on_bad_message)
         classes, no_class = {}, {}
         for t_in, mt in self.player.msgtypes.items():
             try:
@@ -85,7 +75,7 @@ class BagReplayNode(Node):
         self._clock_pub = None
         if cfg.publish_clock:
             self._clock_pub = self.create_publisher(Clock, "/clock", QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
-            self.create_timer(1.0 / clock_hz, self._publish_clock)
+            self.create_timer(1.0 / p.clock_rate_hz, self._publish_clock)
         b = self.player.bag
         skipped = f"; unknown types skipped: {sorted(b.unknown_topics)}" if b.unknown_topics else ""
         self.get_logger().info(
@@ -97,26 +87,22 @@ class BagReplayNode(Node):
         self._thread = threading.Thread(target=self._run, name="bag-replay", daemon=False)
         self._thread.start()
 
-    def _param(self, name: str, default: Any, description: str) -> Any:
-        self.declare_parameter(name, default, ParameterDescriptor(description=description))
-        return self.get_parameter(name).value
-
     def _wait_for_subscribers(self) -> bool:
         """Wait (bounded by wait_for_subscribers_s) until each replayed topic has a subscriber; False if stopped."""
-        deadline = time.monotonic() + self.wait_subs_s
+        deadline = time.monotonic() + self.p.wait_for_subscribers_s
         while True:
             alone = [t for t, pub in self._pubs.items() if pub.get_subscription_count() == 0]
             if not alone or time.monotonic() >= deadline:
                 break
             if self.player.stop_event.wait(0.05):
                 return False
-        if alone and self.wait_subs_s > 0:
+        if alone and self.p.wait_for_subscribers_s > 0:
             self.get_logger().warning(f"starting without subscribers on {len(alone)} topics: {alone[:5]}")
         return True
 
     def _drain(self) -> None:
         """Wait until subscribers acknowledged the last messages (reliable QoS), bounded by drain_timeout_s."""
-        deadline = time.monotonic() + self.drain_timeout_s
+        deadline = time.monotonic() + self.p.drain_timeout_s
         for pub in self._pubs.values():
             left = deadline - time.monotonic()
             if left <= 0 or not pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
@@ -139,35 +125,23 @@ class BagReplayNode(Node):
             self.get_logger().info(f"loop {loop}: original stamps restart (time goes backwards by {tl.loop_len_ns / 1e9:.3f} s)")
 
     def _on_progress(self, pr: Progress) -> None:
-        pct = 100.0 * (pr.published % max(pr.per_loop, 1)) / max(pr.per_loop, 1)
-        s = pr.stats.summary(self.late_threshold_ms)
-        self.get_logger().info(
-            f"loop {pr.loop}: {pct:5.1f}% ({pr.bag_pos_s:.1f}/{pr.bag_span_s:.1f} s), {pr.published} published, "
-            f"lateness p50 {s['p50_ms']:.2f} ms p99 {s['p99_ms']:.2f} ms"
-        )
+        self.get_logger().info(pr.line())
 
-    def _set_priority(self) -> None:
-        if self.priority <= 0:
-            return
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.priority))  # this thread only
-            self.get_logger().info(f"publishing thread: SCHED_FIFO priority {self.priority}")
-        except (OSError, AttributeError) as exc:
-            self.get_logger().info(f"publishing thread: normal scheduling (SCHED_FIFO refused: {exc})")
+    def _on_bad_message(self, topic: str, exc: ReplayMessageError) -> None:
+        if self.player.bad_messages[topic] == 1:  # once per topic (a looping bag repeats it); all are counted
+            self.get_logger().warning(f"not replayed (counted in the report): {exc}")
 
     def _run(self) -> None:
-        self._set_priority()
+        prio, why = realtime.apply("thread")  # the publishing thread (stack.NodeSpec)
+        self.get_logger().info(f"publishing thread: {why or f'SCHED_FIFO priority {prio}' if prio else 'normal scheduling'}")
         try:
-            if self.player.stop_event.wait(self.start_delay_s) or not self._wait_for_subscribers():
+            if self.player.stop_event.wait(self.p.start_delay_s) or not self._wait_for_subscribers():
                 return
-            stats = self.player.run(on_progress=self._on_progress, progress_period_s=self.progress_period_s, on_loop=self._on_loop)
+            stats = self.player.run(on_progress=self._on_progress, progress_period_s=self.p.progress_period_s, on_loop=self._on_loop)
             self._drain()
-            self.get_logger().info(f"replay done ({self.player.loops_done} loop(s)): {stats.format(self.late_threshold_ms)}")
-            if self.report_path:
-                report = {**stats.summary(self.late_threshold_ms), "rate": self.cfg.rate,
-                          "per_topic": dict(stats.per_topic), "loops": self.player.loops_done,
-                          "publish_call_p50_ms": _pct(self.player.publish_ns, 50), "publish_call_p99_ms": _pct(self.player.publish_ns, 99)}
-                Path(self.report_path).write_text(json.dumps(report, indent=1), encoding="utf-8")
+            self.get_logger().info(f"replay done ({self.player.loops_done} loop(s)): {stats.format()}")
+            if self.p.report_path:
+                Path(self.p.report_path).write_text(json.dumps(self.player.report(), indent=1), encoding="utf-8")
         except BaseException as exc:  # noqa: BLE001 - reported, then the process ends
             self.error = exc
             self.get_logger().error(f"replay failed: {type(exc).__name__}: {exc}")
@@ -182,12 +156,6 @@ class BagReplayNode(Node):
         self.player.close()
 
 
-def _pct(values_ns: list[int], q: float) -> float:
-    import numpy as np
-
-    return float(np.percentile(np.asarray(values_ns) / 1e6, q)) if values_ns else 0.0
-
-
 def main(args: list[str] | None = None) -> int:
     sys.setswitchinterval(0.0005)  # the prefetch thread must not hold the GIL across a due time (default 5 ms)
     holder: list[BagReplayNode] = []
@@ -195,7 +163,7 @@ def main(args: list[str] | None = None) -> int:
     def factory() -> BagReplayNode:
         try:
             holder.append(BagReplayNode())
-        except (BagError, ReplayError) as exc:  # a clear one-line error instead of a traceback
+        except (BagError, ReplayError, ParamError) as exc:  # a clear one-line error instead of a traceback
             print(f"bag_replay: {type(exc).__name__}: {exc}", file=sys.stderr)
             raise SystemExit(2) from None
         return holder[0]

@@ -8,10 +8,10 @@ import time
 from sensor_msgs.msg import CompressedImage, Image
 
 import msg_adapters as ma
-from dextacwam_ros.core.preprocess import to_model_image
+from dextacwam_ros.core.mailbox import Mailbox
+from dextacwam_ros.core.preprocess import CameraIngestParams, to_model_image
 from dextacwam_ros.core.stamp_order import StampOrder
 from dextacwam_ros.nodes.common import SENSOR_QOS, StackNode, stamp_ns
-from dextacwam_ros.nodes.latest import LatestSlots
 from dextacwam_ros.nodes.runner import run_node
 
 
@@ -19,14 +19,10 @@ class CameraNode(StackNode):
     def __init__(self) -> None:
         super().__init__("camera_node")
         lay = self.layout
-        self.cameras: list[str] = list(self.declare("cameras", list(lay.cameras), "camera views to ingest, in model order"))
-        self.transport = self.declare("transport", "auto", "'raw' (sensor_msgs/Image), 'compressed' (CompressedImage) or 'auto' (both)")
-        self.stale_after_s = self.declare("stale_after_s", 0.5, "a camera with no frame for this long is STALE")
-        self.restart_jump_s = self.declare("restart_jump_s", 1.0, "a stamp this far backwards means the source restarted")
-        if self.transport not in ("raw", "compressed", "auto"):
-            raise ValueError(f"camera_node: transport must be 'raw', 'compressed' or 'auto', got {self.transport!r}")
-        self.slots = LatestSlots(self.cameras)
-        self.order = {v: StampOrder(int(self.restart_jump_s * 1e9)) for v in self.cameras}
+        p = self.declare_configs()[CameraIngestParams]
+        self.cameras, self.transport, self.stale_after_s = list(p.cameras), p.transport, p.stale_after_s
+        self.slots = Mailbox(self.cameras)  # newest frame per camera: a frame superseded before decoding is a drop
+        self.order = {v: StampOrder(int(p.restart_jump_s * 1e9)) for v in self.cameras}
         self.last_ok_ns: dict[str, int | None] = {v: None for v in self.cameras}
         self.rejected: dict[str, int] = {v: 0 for v in self.cameras}
         self.pubs = {v: self.create_publisher(Image, lay.topic("vision", view=v), SENSOR_QOS) for v in self.cameras}
@@ -45,6 +41,9 @@ class CameraNode(StackNode):
     def _on_image(self, view: str, msg: Image | CompressedImage, topic: str) -> None:
         # the stamp check is cheap and runs on every message, so a duplicate or out-of-order stamp
         # is counted even when the frame would have been superseded in the slot before decoding
+        if not self.stamp_ok(msg.header.stamp, topic, view, view):
+            self.rejected[view] += 1
+            return
         t_ns = stamp_ns(msg.header.stamp)
         verdict = self.order[view].check(t_ns)
         if verdict == "restart":
@@ -54,11 +53,22 @@ class CameraNode(StackNode):
             self.latency.count(f"{view}.rejected_{verdict}")
             self.rejected[view] += 1
             return
+        if isinstance(msg, Image):  # header and size checks, no decode: a bad frame is diagnosed even if superseded
+            try:
+                ma.check_rgb_image(msg, topic)
+            except ma.ImageFormatError as exc:
+                self._bad_image(view, exc)
+                return
         self.slots.put(view, (msg, self.now_ns(), topic))
+
+    def _bad_image(self, view: str, exc: Exception) -> None:
+        self.rejected[view] += 1
+        self.latency.count(f"{view}.rejected_bad_image")
+        self.set_health(view, ma.ERROR, f"bad image: {exc}", sticky=True)
 
     def _work(self) -> None:
         while not self.slots.closed:
-            for view, (msg, recv_ns, topic) in self.slots.take_all().items():
+            for view, (msg, recv_ns, topic) in self.slots.take():
                 self._process(view, msg, recv_ns, topic)
 
     def _process(self, view: str, msg: Image | CompressedImage, recv_ns: int, topic: str) -> None:
@@ -68,9 +78,7 @@ class CameraNode(StackNode):
             rgb = ma.compressed_to_rgb(msg, topic) if isinstance(msg, CompressedImage) else ma.image_to_rgb(msg, topic)
             out = to_model_image(rgb, self.layout.image_hw)
         except (ma.ImageFormatError, ValueError) as exc:
-            self.rejected[view] += 1
-            self.latency.count(f"{view}.rejected_bad_image")
-            self.set_health(view, ma.ERROR, f"bad image: {exc}", sticky=True)
+            self._bad_image(view, exc)
             return
         self.pubs[view].publish(ma.array_to_image(out, "rgb8", t_ns, frame_id=msg.header.frame_id))
         now = self.now_ns()
@@ -87,9 +95,9 @@ class CameraNode(StackNode):
                 self.set_health(v, ma.STALE, f"no valid frame for {(now - last) / 1e9:.2f} s")
 
     def extra_latency_values(self) -> dict[str, int]:
-        vals = {f"{v}.dropped": self.slots.dropped[v] for v in self.cameras}
+        vals = {f"{v}.dropped": self.slots.pushed_out[v] for v in self.cameras}
         vals.update({f"{v}.received": self.slots.received[v] for v in self.cameras})
-        vals["dropped_messages"] = sum(self.slots.dropped.values()) + sum(self.rejected.values())
+        vals["dropped_messages"] = sum(self.slots.pushed_out.values()) + sum(self.rejected.values())
         return vals
 
     def on_shutdown(self) -> None:

@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import os
 import sys
 import threading
 import time
-from typing import Any
+from typing import Any, TypeVar
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import ParameterDescriptor
@@ -14,12 +13,18 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 import msg_adapters as ma
+from dextacwam_ros.core.params import build, fields_of
 from dextacwam_ros.core.timing import LatencyMonitor
-from dextacwam_ros.layout import Layout, load_layout, resolve_package_file
+from dextacwam_ros.layout import Layout, load_layout
+
+C = TypeVar("C")
 
 # Sensor streams: reliable keep-last, over the shared-memory profile in params/fastdds.xml
 # (BEST_EFFORT over the default UDP transport lost most large messages: REFERENCE.md D).
 SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.RELIABLE)
+# Fingertip frames into the tactile node: every frame counts there (a blank run is judged frame by
+# frame, a hand stack needs all five fingers of a capture), and frames are small (about 1 s here).
+FINGER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=30, reliability=ReliabilityPolicy.RELIABLE)
 # Joint states and EE poses: a deep queue. They are small, and a gap in them breaks the anchor /
 # state interpolation, while a process busy with the model may not take messages for a while.
 STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
@@ -34,6 +39,24 @@ LEVEL_NAMES = ma.LEVEL_NAMES
 
 
 stamp_ns = ma.time_to_ns  # header.stamp -> int ns
+
+
+def declare_config(node: Node, cls: type[C], prefix: str = "") -> C:
+    """Declare every field of a config dataclass (core.params) as a parameter of the node, with its doc as
+    the description, and build the config from the values; a bad value raises ParamError naming the
+    parameter (the node does not start)."""
+    values = {}
+    for name, default, doc in fields_of(cls, prefix):
+        node.declare_parameter(name, default, ParameterDescriptor(description=doc))
+        values[name] = node.get_parameter(name).value
+    return build(cls, values, prefix)
+
+
+def declare_configs(node: Node) -> dict[type, Any]:
+    """Declare the node's dataclass-backed parameters (node_configs.NODE_CONFIGS[node name]): {class: config}."""
+    from dextacwam_ros.node_configs import NODE_CONFIGS
+
+    return {cls: declare_config(node, cls, prefix) for cls, prefix in NODE_CONFIGS[node.get_name()]}
 
 
 class SharedLatency:
@@ -107,56 +130,27 @@ class StackNode(Node):
         self.declare_parameter(name, default, ParameterDescriptor(description=description))
         return self.get_parameter(name).value
 
-    # -- time -----------------------------------------------------------------------------------
-    # -- the model (inference and compressor nodes) ---------------------------------------------
-    def declare_model_params(self) -> None:
-        """The parameters that say which model a node runs (the same in every model node)."""
-        p = self.declare
-        self.model_config = p("model_config", "tiny", "model config name (params/model_<name>.yaml) or YAML path")
-        self.checkpoint = p("checkpoint", "", "safetensors checkpoint (relative: to the package's share dir if not "
-                            "found); empty or 'none': build the seeded, untrained model from model_config")
-        self.model_seed = p("model_seed", 0, "seed for building the model from config (no checkpoint)")
-        self.device_name = str(p("device", "cpu", "torch device (cpu, cuda)"))
-        self.dtype_name = p("dtype", "auto", "model compute dtype: auto (bf16 where the CPU/GPU has it), float32, bfloat16")
-        self.norm_stats = p("norm_stats", "", "normalisation table YAML when the checkpoint has none "
-                            "(empty: params/norm_stats_default.yaml)")
+    def declare_configs(self) -> dict[type, Any]:
+        """Declare this node's dataclass-backed parameters (node_configs.NODE_CONFIGS): {class: config}."""
+        return declare_configs(self)
 
-    def load_model(self) -> tuple[Any, Any, str]:
-        """(model on its device and compute dtype, checkpoint stats or None, where it came from)."""
-        import torch
-
-        from dextacwam_ros.model import build_model, load_checkpoint, load_model_config
-
-        threads = int(os.environ.get("DEXTACWAM_TORCH_THREADS", "0"))
-        if threads > 0:
-            torch.set_num_threads(threads)
-        stats = None
-        if self.checkpoint and self.checkpoint.lower() != "none":
-            path = resolve_package_file(self.checkpoint)
-            model, stats, info = load_checkpoint(path, strict=True)
-            source = f"checkpoint {self.checkpoint} ({path}; config {info.config_name}, {info.n_tensors} tensors)"
-        else:
-            model = build_model(load_model_config(self.model_config), seed=int(self.model_seed))
-            source = (f"seeded model from config '{self.model_config}' (seed {self.model_seed}, "
-                      "no checkpoint: untrained weights)")
-        dtype = self.model_dtype(self.dtype_name)
-        model = model.to(self.device_name).set_compute_dtype(dtype)  # the VAE stays float32
-        return model, stats, f"{source}, {str(dtype).replace('torch.', '')} on {self.device_name}"
-
-    def model_dtype(self, name: str) -> Any:
-        """torch dtype for the model compute: 'float32', 'bfloat16', or 'auto' (bf16 where the CPU has it)."""
-        import torch
-
-        if name == "auto":
-            native = self.device_name == "cpu" and bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
-            return torch.bfloat16 if native or self.device_name.startswith("cuda") else torch.float32
-        try:
-            return {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}[name]
-        except KeyError:
-            raise ValueError(f"{self.get_name()}: dtype must be auto, float32, bfloat16 or float16, got {name!r}") from None
+    def declare_config(self, cls: type[C], prefix: str = "") -> C:
+        """Declare the fields of one config dataclass as parameters and build it (module declare_config)."""
+        return declare_config(self, cls, prefix)
 
     def now_ns(self) -> int:
         return int(self.get_clock().now().nanoseconds)
+
+    def stamp_ok(self, stamp: Any, source: str, stream: str, component: str) -> bool:
+        """The header stamp of an input is inside the window around this node's clock (ma.check_stamp);
+        otherwise the message is refused: counted as `<stream>.rejected_stamp`, ERROR on `component`."""
+        try:
+            ma.check_stamp(stamp, self.now_ns(), source)
+        except ma.StampError as exc:
+            self.latency.count(f"{stream}.rejected_stamp")
+            self.set_health(component, ma.ERROR, str(exc), sticky=True)
+            return False
+        return True
 
     # -- health ---------------------------------------------------------------------------------
     def set_health(self, component: str, level: int, message: str, sticky: bool = False, **values: Any) -> None:
@@ -193,7 +187,7 @@ class StackNode(Node):
         self.pub_latency.publish(ma.make_diagnostic_array([lat], now))
         with self._health_lock:
             mono = time.monotonic()
-            for comp, (level, msg, vals, t_set, sticky) in list(self._health.items()):
+            for comp, (level, msg, _vals, t_set, sticky) in list(self._health.items()):
                 if sticky and level > ma.OK and mono - t_set >= self.health_hold_s:  # an event, not repeated
                     self._health[comp] = (ma.OK, f"no problem in the last {self.health_hold_s:g} s (last: {msg})",
                                           {}, mono, False)

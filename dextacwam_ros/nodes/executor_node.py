@@ -10,7 +10,6 @@ inference node used to build the state, so T_abs = T_anchor . T_rel uses ONE anc
 
 from __future__ import annotations
 
-import os
 import sys
 import threading
 import time
@@ -21,56 +20,31 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
 
 import msg_adapters as ma
+from dextacwam_ros.core import realtime
 from dextacwam_ros.core.chunk import Chunk
+from dextacwam_ros.core.chunk_intake import ChunkPairer, ExecutorNodeParams, FirstCommandLatency, HoldHealth
 from dextacwam_ros.core.errors import InputError
 from dextacwam_ros.core.executor import ChunkExecutor, ExecStatus, ExecutorParams, Rejected
 from dextacwam_ros.core.pose_history import PoseHistory
+from dextacwam_ros.core.rtc import SwitchParams
 from dextacwam_ros.core.timing import PeriodicSchedule
 from dextacwam_ros.nodes.common import CHUNK_QOS, COMMAND_QOS, STATE_QOS, StackNode, stamp_ns
 from dextacwam_ros.nodes.runner import run_node
-
-_PARAM_DOCS = {
-    "blend_steps": "ticks over which a chunk switch is blended (SE(3) lerp+slerp, joints lerp)",
-    "max_chunk_age_s": "refuse a chunk whose observation is older than this on arrival",
-    "max_future_s": "refuse a chunk stamped this far in the future (clock mismatch)",
-    "max_trans_m_per_tick": "per-arm EE translation change per tick, m (clamped and counted)",
-    "max_rot_rad_per_tick": "per-arm EE rotation change per tick, rad",
-    "max_hand_rad_per_tick": "per hand joint change per tick, rad",
-    "max_rel_trans_m": "refuse chunks with a relative translation above this, m",
-    "max_rel_rot_rad": "refuse chunks with a relative rotation above this, rad",
-    "hand_q_min": "hand joint lower limit, rad (refuse chunks outside)",
-    "hand_q_max": "hand joint upper limit, rad",
-    "se3_tol": "max deviation from a rigid transform for poses",
-    "restart_jump_s": "clock jump backwards that resets the executor (bag restart)",
-    "warmup_chunks": "holds before this many chunks were accepted count as warm-up (idle_ticks_warmup), not idle ticks",
-    "state_timeout_s": "no joint state / EE pose this long: the robot's inputs stopped; holds then are not counted as idle ticks",
-}
 
 
 class ExecutorNode(StackNode):
     def __init__(self) -> None:
         super().__init__("executor_node")
         lay = self.layout
-        defaults = ExecutorParams().to_dict()
-        params = {k: self.declare(k, v, _PARAM_DOCS.get(k, k)) for k, v in defaults.items()}
-        self.params = ExecutorParams.from_dict(params)
-        self.latency_matching = self.declare(
-            "latency_matching", True,
-            "true: play the step for now (skip steps elapsed during inference); false: play every chunk "
-            "from step 0 on arrival (the authors' synchronous client, for comparison only)")
-        self.pose_max_gap_s = self.declare("pose_max_gap_s", 0.1, "max gap between EE pose samples for the anchor")
-        self.error_after_s = self.declare("error_after_s", 0.2, "holding without a valid chunk this long after playing is ERROR")
-        self.pose_history_s = self.declare("pose_history_s", 5.0, "measured EE poses kept for anchor lookup, s")
-        self.tick_priority = self.declare("tick_priority", 50, "SCHED_FIFO priority of the tick thread (0: normal scheduling)")
-        self.exec = ChunkExecutor(lay, self.params)
-        self.poses = {h: PoseHistory(max_age_ns=int(self.pose_history_s * 1e9)) for h in lay.hands}
+        cfg = self.declare_configs()
+        self.params, self.node_params = cfg[ExecutorParams], cfg[ExecutorNodeParams]
+        self.exec = ChunkExecutor(lay, self.params, cfg[SwitchParams].policy)  # the stack-wide switch_policy
+        self.poses = {h: PoseHistory(max_age_ns=int(self.node_params.pose_history_s * 1e9)) for h in lay.hands}
         self._lock = threading.Lock()
-        self._pending: dict[int, dict[str, Any]] = {}
-        self._chunk_received: dict[int, int] = {}
-        self._chunk_t0: dict[int, int] = {}
-        self._first_played: set[int] = set()
+        self.pairer = ChunkPairer()
+        self.first_command = FirstCommandLatency()
+        self.hold = HoldHealth(self.node_params.error_after_s)
         self._next_id = 0
-        self._holding_since: int | None = None
         self._stop = threading.Event()
 
         self.pub_pose = {h: self.create_publisher(PoseStamped, lay.topic("ee_target", hand=h), COMMAND_QOS) for h in lay.hands}
@@ -86,6 +60,8 @@ class ExecutorNode(StackNode):
 
     # -- inputs -------------------------------------------------------------------------------
     def _on_pose(self, hand: str, msg: PoseStamped) -> None:
+        if not self.stamp_ok(msg.header.stamp, self.layout.topic("ee_pose", hand=hand), f"ee_pose_{hand}", f"input/ee_pose_{hand}"):
+            return
         try:
             T = ma.pose_to_matrix(msg)
         except ma.MsgAdapterError as exc:
@@ -104,6 +80,8 @@ class ExecutorNode(StackNode):
             self.latency.count(f"ee_pose_{hand}.{verdict}")
 
     def _on_joints(self, msg: JointState) -> None:
+        if not self.stamp_ok(msg.header.stamp, self.layout.topic("joint_states"), "joint_states", "input/joint_states"):
+            return
         try:
             q = ma.joint_state_to_vector(msg, self.layout.hand_joint_names)
         except ma.MsgAdapterError as exc:
@@ -115,20 +93,14 @@ class ExecutorNode(StackNode):
 
     def _on_part(self, part: str, msg: Any) -> None:
         """Chunks come as two messages with one stamp; offer the chunk when both arrived."""
-        t0 = stamp_ns(msg.header.stamp)
         now = self.now_ns()
         with self._lock:
-            entry = self._pending.setdefault(t0, {"first_ns": now})
-            entry[part] = msg
-            if len(self._pending) > 4:  # a partner that never came: count and forget the oldest
-                oldest = min(self._pending)
-                if oldest != t0:
-                    del self._pending[oldest]
-                    self.latency.count("rejected.UNPAIRED")
-            if "arms" not in entry or "hands" not in entry:
-                return
-            del self._pending[t0]
-        self._offer(entry["arms"], entry["hands"], now)
+            unpaired = self.pairer.unpaired
+            entry = self.pairer.offer(part, stamp_ns(msg.header.stamp), msg)
+            if self.pairer.unpaired > unpaired:  # a partner that never came
+                self.latency.count("rejected.UNPAIRED", self.pairer.unpaired - unpaired)
+        if entry is not None:
+            self._offer(entry["arms"], entry["hands"], now)
 
     def _offer(self, arms: MultiDOFJointTrajectory, hands: JointTrajectory, now: int) -> None:
         lay = self.layout
@@ -137,7 +109,7 @@ class ExecutorNode(StackNode):
         except ma.MsgAdapterError as exc:
             self._rejected("MALFORMED", str(exc))
             return
-        gap = int(self.pose_max_gap_s * 1e9)
+        gap = int(self.node_params.pose_max_gap_s * 1e9)
         with self._lock:
             try:
                 anchors = {h: self.poses[h].at(arr.t0_ns, gap, edge_tol_ns=lay.period_ns) for h in lay.hands}
@@ -146,14 +118,14 @@ class ExecutorNode(StackNode):
                 return
             self._next_id += 1
             cid = self._next_id
-            t_play = arr.t0_ns if self.latency_matching else now
+            t_play = arr.t0_ns if self.node_params.latency_matching else now
             chunk = Chunk(t0_ns=t_play, rel_T=arr.rel_T, hand_targets=arr.hand_targets, chunk_id=cid, received_ns=now)
             res = self.exec.offer(chunk, anchors, now)
         if isinstance(res, Rejected):
             self._rejected(res.reason, res.detail)
             return
-        self._chunk_received[cid] = now
-        self._chunk_t0[cid] = arr.t0_ns
+        with self._lock:
+            self.first_command.accepted(cid, now, arr.t0_ns)
         self.latency.count("chunks_accepted")
         self.latency.record("chunk_age_on_arrival_ms", (now - arr.t0_ns) / 1e6)
 
@@ -163,16 +135,14 @@ class ExecutorNode(StackNode):
 
     # -- tick loop ------------------------------------------------------------------------------
     def _raise_priority(self) -> None:
-        """Real-time scheduling for the tick thread where permitted; a short GIL switch interval so
-        the tick thread gets the interpreter back within ~0.5 ms of waking."""
+        """Real-time scheduling for the tick thread (stack.NodeSpec, core.realtime); a short GIL switch
+        interval so the tick thread gets the interpreter back within ~0.5 ms of waking."""
         sys.setswitchinterval(0.0005)
-        if self.tick_priority <= 0:
-            return
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(self.tick_priority)))  # this thread only
-            self.get_logger().info(f"tick thread: SCHED_FIFO priority {self.tick_priority}")
-        except (PermissionError, OSError, AttributeError) as exc:
-            self.get_logger().warning(f"tick thread: no real-time priority ({exc}); jitter may be higher")
+        prio, why = realtime.apply("thread")
+        if why:
+            self.get_logger().warning(f"tick thread: {why}; jitter may be higher")
+        elif prio:
+            self.get_logger().info(f"tick thread: SCHED_FIFO priority {prio}")
 
     def _loop(self) -> None:
         self._raise_priority()
@@ -209,29 +179,17 @@ class ExecutorNode(StackNode):
         self.pub_hand.publish(ma.vector_to_joint_state(lay.hand_joint_names, cmd.hand_q, t_tick))
 
     def _account(self, cmd: Any, t_tick: int) -> None:
-        now = self.now_ns()
-        cid = cmd.chunk_id
-        if cid is not None and cid not in self._first_played:
-            self._first_played.add(cid)
-            self.latency.record("chunk_to_first_command_ms", (now - self._chunk_received.pop(cid, now)) / 1e6)
-            self.latency.record("obs_to_command_ms", (now - self._chunk_t0.pop(cid, now)) / 1e6)
-        if cmd.status in (ExecStatus.PLAYING, ExecStatus.BLENDING):
-            self._holding_since = None
-            self.set_health("executor", ma.OK, f"playing chunk {cid}")
-        elif cmd.status == ExecStatus.HOLDING_EXHAUSTED:
-            self._holding_since = self._holding_since or t_tick
-            held_s = (t_tick - self._holding_since) / 1e9
-            level = ma.ERROR if held_s >= self.error_after_s else ma.WARN
-            self.set_health("executor", level, "no valid chunk: holding the last command")
-        elif cmd.status == ExecStatus.HOLDING_NO_CHUNK:
-            self.set_health("executor", ma.WARN, "waiting for the first chunk: holding the measured pose")
-        else:
-            self.set_health("executor", ma.STALE, "no measured pose yet: no command")
+        with self._lock:
+            first = self.first_command.played(cmd.chunk_id, self.now_ns())
+        if first is not None:
+            self.latency.record("chunk_to_first_command_ms", first[0])
+            self.latency.record("obs_to_command_ms", first[1])
+        self.set_health("executor", *self.hold.status(cmd.status, cmd.chunk_id, t_tick))
 
     def extra_latency_values(self) -> dict[str, Any]:
         with self._lock:
             snap = self.exec.snapshot()
-        return {k: int(v) for k, v in snap.items()}
+        return {"switch_policy": self.exec.switch_policy.value, **{k: int(v) for k, v in snap.items()}}
 
     def on_shutdown(self) -> None:
         self._stop.set()

@@ -14,26 +14,41 @@ import threading
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from dextacwam_ros.core import realtime
 from dextacwam_ros.ros_env import configure_ros_env
 from dextacwam_ros.stopflag import StopFlag
 
+# Set by the bring-up for each child: the pid whose death should end the node.
+PARENT_PID_ENV = "DEXTACWAM_PARENT_PID"
+_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 
-def _raise_process_priority() -> None:
-    """SCHED_FIFO for the whole process where $DEXTACWAM_PROCESS_PRIORITY asks for it: set on the
-    main thread before rclpy starts, so every thread created after it (the middleware's receive
-    threads included) inherits it."""
-    prio = int(os.environ.get("DEXTACWAM_PROCESS_PRIORITY", "0"))
-    if prio <= 0:
-        return
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
-    except (PermissionError, OSError):
-        print("[runner] no real-time priority for the process", file=sys.stderr)
+
+def die_with_parent(stop: StopFlag) -> str:
+    """When started by the bring-up (PARENT_PID_ENV set), have the kernel send SIGTERM when the parent dies, so a
+    killed bring-up or test harness leaves no orphaned nodes on the robot's DDS domain. Returns a note ('' if
+    nothing to say). The parent may already be gone by now: then stop at once."""
+    want = os.environ.get(PARENT_PID_ENV, "")
+    if not want:
+        return ""
+    if not sys.platform.startswith("linux"):
+        return f"{PARENT_PID_ENV} set, but parent-death signals need Linux: this node outlives its parent"
+    import ctypes
+
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0) != 0:
+        return f"prctl(PR_SET_PDEATHSIG) failed: {os.strerror(ctypes.get_errno())}"
+    if str(os.getppid()) != want:
+        stop.set()
+        return f"parent {want} already gone: stopping"
+    return ""
 
 
 def run_node(factory: Callable[[], Any], args: Sequence[str] | None = None, threads: int = 1) -> int:
     configure_ros_env()
-    _raise_process_priority()
+    # the whole process first (before rclpy starts its threads, so they inherit it): stack.NodeSpec
+    _, why = realtime.apply("process")
+    if why:
+        print(f"[runner] process: {why}", file=sys.stderr)
     import rclpy
     from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
@@ -46,18 +61,18 @@ def run_node(factory: Callable[[], Any], args: Sequence[str] | None = None, thre
 
     signal.signal(signal.SIGINT, _on_signal)
     signal.signal(signal.SIGTERM, _on_signal)
+    note = die_with_parent(stop)  # after the handlers: the parent's death is a clean SIGTERM shutdown
+    if note:
+        print(f"[runner] {note}", file=sys.stderr)
 
     node = None
     executor = MultiThreadedExecutor(num_threads=threads) if threads > 1 else SingleThreadedExecutor()
     spin_error: list[BaseException] = []
 
     def _spin() -> None:
-        prio = int(os.environ.get("DEXTACWAM_SPIN_PRIORITY", "0"))
-        if prio > 0:  # message callbacks preempt this process's workers (and other processes)
-            try:
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
-            except (PermissionError, OSError):
-                print("[runner] no real-time priority for the spin thread", file=sys.stderr)
+        _, why = realtime.apply("spin")  # message callbacks preempt this process's workers (and other processes)
+        if why:
+            print(f"[runner] spin thread: {why}", file=sys.stderr)
         try:
             executor.spin()
         except BaseException as exc:  # noqa: BLE001 - reported below, then shut down

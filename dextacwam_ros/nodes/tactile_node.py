@@ -20,8 +20,8 @@ from sensor_msgs.msg import CompressedImage, Image
 import msg_adapters as ma
 from dextacwam_ros.core.preprocess import tactile_to_model
 from dextacwam_ros.core.sync import HandAssembler
-from dextacwam_ros.core.tactile_health import FingerHealthParams, HandHealth, HealthState, diagnostic_level
-from dextacwam_ros.nodes.common import SENSOR_QOS, StackNode, stamp_ns
+from dextacwam_ros.core.tactile_health import HandHealth, HealthParamsS, HealthState, TactileIngestParams, diagnostic_level
+from dextacwam_ros.nodes.common import FINGER_QOS, SENSOR_QOS, StackNode, stamp_ns
 from dextacwam_ros.nodes.runner import run_node
 
 
@@ -29,18 +29,9 @@ class TactileNode(StackNode):
     def __init__(self) -> None:
         super().__init__("tactile_node")
         lay = self.layout
-        p = self.declare
-        self.transport = p("transport", "auto", "'raw' (mono8 Image), 'compressed' (CompressedImage) or 'auto' (both)")
-        self.sync_tol_s = p("finger_sync_tol_s", 0.016, "max stamp spread of the five fingers of one published stack")
-        health = FingerHealthParams(
-            max_fill=p("health.max_fill", 5, "blank frames inside a live stream filled with the last good frame"),
-            max_blank_before_first=p("health.max_blank_before_first", 15, "blanks before the first good frame -> unavailable"),
-            recover_frames=p("health.recover_frames", 3, "consecutive live frames needed to recover"),
-            frozen_frames=p("health.frozen_frames", 30, "identical consecutive frames -> FROZEN (0: off)"),
-            stale_timeout_ns=int(p("health.stale_timeout_s", 0.25, "no frame for this long -> STALE") * 1e9),
-        )
-        if self.transport not in ("raw", "compressed", "auto"):
-            raise ValueError(f"tactile_node: transport must be 'raw', 'compressed' or 'auto', got {self.transport!r}")
+        cfg = self.declare_configs()
+        self.transport, self.sync_tol_s = cfg[TactileIngestParams].transport, cfg[TactileIngestParams].finger_sync_tol_s
+        health = cfg[HealthParamsS].to_params()
         self.hands = list(lay.hands)
         self.health = {h: HandHealth(lay.fingers, health) for h in self.hands}
         self.assembler = {h: HandAssembler[Any](lay.fingers, capacity=6) for h in self.hands}
@@ -49,13 +40,15 @@ class TactileNode(StackNode):
         self.pubs = {h: self.create_publisher(Image, lay.topic("tactile", hand=h), SENSOR_QOS) for h in self.hands}
         for (h, f), topic in lay.tactile_topics().items():
             if self.transport in ("raw", "auto"):
-                self.create_subscription(Image, topic, lambda m, h=h, f=f: self._on_finger(h, f, m), SENSOR_QOS)
+                self.create_subscription(Image, topic, lambda m, h=h, f=f: self._on_finger(h, f, m), FINGER_QOS)
             if self.transport in ("compressed", "auto"):
                 self.create_subscription(CompressedImage, lay.topic("tactile_compressed", hand=h, finger=f),
-                                         lambda m, h=h, f=f: self._on_finger(h, f, m), SENSOR_QOS)
+                                         lambda m, h=h, f=f: self._on_finger(h, f, m), FINGER_QOS)
         self.create_timer(0.25, self._report)
 
     def _on_finger(self, hand: str, finger: str, msg: Image | CompressedImage) -> None:
+        if not self.stamp_ok(msg.header.stamp, f"tactile/{hand}/{finger}", f"{hand}.{finger}", f"{hand}/{finger}"):
+            return
         t = stamp_ns(msg.header.stamp)
         try:
             if isinstance(msg, CompressedImage):

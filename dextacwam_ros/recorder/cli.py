@@ -9,6 +9,7 @@ from collections.abc import Sequence
 
 from dextacwam_ros.bagio import BagError
 from dextacwam_ros.recorder.episode import make_episode_bag
+from dextacwam_ros.recorder.scenario import TASKS
 
 
 def _hw(text: str) -> tuple[int, int]:
@@ -24,7 +25,8 @@ def _hw(text: str) -> tuple[int, int]:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="dextacwam-make-bag", description=__doc__)
     p.add_argument("out", help="output bag directory (rosbag2: metadata.yaml + .mcap)")
-    p.add_argument("--task", choices=("handover", "wipe"), default="handover")
+    p.add_argument("--task", choices=TASKS, default="handover",
+                   help="handover (default), handover_touch (the receiver closes once it feels the cube) or wipe")
     p.add_argument("--duration", type=float, default=10.0, help="episode length in seconds (default 10)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--camera-hw", type=_hw, default=(240, 320), help="camera image size HxW (default 240x320)")

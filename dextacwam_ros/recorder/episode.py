@@ -14,9 +14,9 @@ import msg_adapters as ma
 from dextacwam_ros.bagio import BagWriter
 from dextacwam_ros.layout import Layout, load_layout
 from dextacwam_ros.recorder import kinematics as kin
-from dextacwam_ros.recorder.render_camera import SceneRenderer, head_camera, wrist_camera
+from dextacwam_ros.recorder.render_camera import Camera, SceneRenderer, head_camera, wrist_camera
 from dextacwam_ros.recorder.render_tactile import TactileRenderer
-from dextacwam_ros.recorder.scenario import Episode, EpisodeParams, draw_params, fingertip_wrench
+from dextacwam_ros.recorder.scenario import Episode, EpisodeParams, FrameState, draw_params, fingertip_wrench
 
 GENERATOR_VERSION = "1"
 DEFAULT_START_NS = 1_765_584_000 * 1_000_000_000  # fixed epoch so that episodes are reproducible
@@ -48,7 +48,7 @@ def episode_topics(lay: Layout, compressed: bool, tactile_compressed: bool) -> d
     out: dict[str, tuple[str, str]] = {}
     for v in lay.cameras:
         out[lay.topic("camera_compressed" if compressed else "camera_raw", view=v)] = (img_t, "camera")
-    for (h, f), t in lay.tactile_topics().items():
+    for (_h, _f), t in lay.tactile_topics().items():
         out[tactile_compressed_topic(t) if tactile_compressed else t] = (tac_t, "tactile")
     out[lay.topic("joint_states")] = ("sensor_msgs/msg/JointState", "state")
     for h in lay.hands:
@@ -59,6 +59,23 @@ def episode_topics(lay: Layout, compressed: bool, tactile_compressed: bool) -> d
         for f in lay.fingers:
             out[lay.topic("fingertip_wrench", hand=h, finger=f)] = ("geometry_msgs/msg/WrenchStamped", "wrench")
     return out
+
+
+def camera_views(lay: Layout, st: FrameState, camera_hw: tuple[int, int]) -> dict[str, tuple[Camera, str | None]]:
+    """view -> (camera, the hand carrying it or None) of one frame: the head camera, then one wrist camera per hand."""
+    views: dict[str, tuple[Camera, str | None]] = {lay.cameras[0]: (head_camera(tuple(camera_hw)), None)}
+    for i, h in enumerate(lay.hands):
+        if i + 1 < len(lay.cameras):
+            views[lay.cameras[i + 1]] = (wrist_camera(st.T_meas[h], tuple(camera_hw)), h)
+    return views
+
+
+def joint_positions(lay: Layout, st: FrameState) -> np.ndarray:
+    """Measured joint positions of one frame in /joint_states order (arms, then hands)."""
+    return np.concatenate(
+        [kin.arm_joint_angles(st.T_meas[h], i) for i, h in enumerate(lay.hands)]
+        + [kin.hand_joint_angles(st.closure_meas[h]) for h in lay.hands]
+    )
 
 
 def _wrench_msg(ts: Any, w6: np.ndarray, stamp_ns: int, frame_id: str) -> Any:
@@ -120,14 +137,10 @@ def make_episode_bag(
 
             def emit(topic: str, msg: Any, kind: str) -> None:
                 delay = _LOG_DELAY_NS[kind] + int(jitter.integers(0, _JITTER_NS))
-                out.append((t_ns + delay, topic, msg))
+                out.append((t_ns + delay, topic, msg))  # noqa: B023 - called only within this frame's iteration
 
             # cameras
-            views = {lay.cameras[0]: (head_camera(tuple(camera_hw)), None)}
-            for i, h in enumerate(lay.hands):
-                if i + 1 < len(lay.cameras):
-                    views[lay.cameras[i + 1]] = (wrist_camera(st.T_meas[h], tuple(camera_hw)), h)
-            for v, (cam, skip) in views.items():
+            for v, (cam, skip) in camera_views(lay, st, tuple(camera_hw)).items():
                 rgb = scene.render(st, cam, skip_hand=skip)
                 frame_id = f"{v}_camera_optical_frame"
                 if compressed:
@@ -146,10 +159,7 @@ def make_episode_bag(
                     emit(topic, ma.array_to_image(img, "mono8", t_ns, fid, types=ts), "tactile")
                 emit(lay.topic("fingertip_wrench", hand=h, finger=f), _wrench_msg(ts, fingertip_wrench(ct), t_ns, fid), "wrench")
             # proprioception and demonstration commands
-            q = np.concatenate(
-                [kin.arm_joint_angles(st.T_meas[h], i) for i, h in enumerate(lay.hands)]
-                + [kin.hand_joint_angles(st.closure_meas[h]) for h in lay.hands]
-            )
+            q = joint_positions(lay, st)
             dq = np.zeros_like(q) if prev_q is None else (q - prev_q) * lay.rate_hz
             prev_q = q
             grip = np.concatenate([np.zeros(len(lay.arm_joint_names))]

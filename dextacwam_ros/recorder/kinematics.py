@@ -63,7 +63,7 @@ def arm_joint_angles(T_ee: np.ndarray, hand_index: int) -> np.ndarray:
 
 def hand_joint_angles(closure: np.ndarray) -> np.ndarray:
     """22 hand joint angles (rad) from per-finger closure in [0, 1]."""
-    return np.concatenate([_CLOSED[n] * float(c) for n, c in zip(HAND_JOINTS_PER_FINGER, closure)])
+    return np.concatenate([_CLOSED[n] * float(c) for n, c in zip(HAND_JOINTS_PER_FINGER, closure, strict=False)])
 
 
 def finger_polylines(T_ee: np.ndarray, closure: np.ndarray) -> list[np.ndarray]:

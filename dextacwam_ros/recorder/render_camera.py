@@ -20,9 +20,10 @@ from dextacwam_ros.recorder.scenario import CUBE_HALF_M, FrameState
 NEAR_M = 0.02
 _SHIFT = 4  # fixed-point bits for sub-pixel drawing
 _LIGHT = np.array([0.3, 0.2, 0.93]) / np.linalg.norm([0.3, 0.2, 0.93])
+_UP_Z = np.array([0.0, 0.0, 1.0])  # look_at's default up (read, never written)
 
 
-def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0.0, 0.0, 1.0])) -> np.ndarray:
+def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = _UP_Z) -> np.ndarray:
     """T_world_cam of an optical frame (x right, y down, z forward) at eye looking at target."""
     z = (target - eye) / np.linalg.norm(target - eye)
     x = np.cross(z, up)
@@ -84,7 +85,8 @@ class SceneRenderer:
     FINGER_RGB = (95, 98, 104)
     CLOTH_RGB = (40, 90, 170)
 
-    def __init__(self, hw: tuple[int, int], table_rgb: tuple[int, int, int], cube_rgb: tuple[int, int, int], hands: tuple[str, ...]) -> None:
+    def __init__(self, hw: tuple[int, int], table_rgb: tuple[int, int, int], cube_rgb: tuple[int, int, int],
+                 hands: tuple[str, ...]) -> None:
         self.hw = hw
         self.table_rgb = table_rgb
         self.cube_rgb = cube_rgb
@@ -151,7 +153,7 @@ class SceneRenderer:
                 for f in faces:
                     items.append((f.mean(0), "box", (f, centre, self.HAND_RGB)))
             for line in kin.finger_polylines(Te, st.closure_meas[h]):
-                for a, b in zip(line, line[1:]):
+                for a, b in zip(line, line[1:], strict=False):
                     items.append(((a + b) / 2, "seg", (a, b, 0.011, self.FINGER_RGB)))
         return items
 

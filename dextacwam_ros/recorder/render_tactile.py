@@ -41,7 +41,7 @@ class TactileRenderer:
 
     def _draw(self, bg: np.ndarray, centers: np.ndarray, radii: np.ndarray) -> np.ndarray:
         img = np.clip(bg, 0, 255).astype(np.uint8)
-        for (x, y), r in zip(centers, radii):
+        for (x, y), r in zip(centers, radii, strict=True):
             c = (int(round(x * (1 << _SHIFT))), int(round(y * (1 << _SHIFT))))
             cv2.circle(img, c, int(round(r * (1 << _SHIFT))), MARKER_GRAY, -1, lineType=cv2.LINE_AA, shift=_SHIFT)
         return img

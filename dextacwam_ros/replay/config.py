@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 
+from dextacwam_ros.core.params import param
 from dextacwam_ros.replay.errors import ReplayConfigError
 
 # Large sensor messages: reliable keep-last (with Fast DDS LARGE_DATA this is the
@@ -81,3 +82,35 @@ class ReplayConfig:
         if dup:
             raise ReplayConfigError(f"remapping sends several topics to {dup}")
         return out
+
+
+@dataclass
+class ReplayParams:
+    """bag_replay ROS parameters (core.params): what to replay (-> ReplayConfig) and how the node runs."""
+
+    bag: str = param("", "bag directory or .mcap/.db3 file (required)")
+    rate: float = param(1.0, "playback speed factor")
+    loop: bool = param(False, "restart at the end (stamps keep moving forward when restamping)")
+    start_offset_s: float = param(0.0, "skip this many seconds at the bag's start")
+    topics: list[str] = param([""], "topics to replay (empty: all)")
+    remap: list[str] = param([""], "remap rules '/from:=/to'")
+    restamp: bool = param(True, "header.stamp := the replay clock (the original stays in the bag)")
+    publish_clock: bool = param(False, "publish rosgraph_msgs/Clock on /clock")
+    clock_rate_hz: float = param(100.0, "/clock publish rate")
+    progress_period_s: float = param(2.0, "seconds between progress log lines")
+    start_delay_s: float = param(1.0, "wait this long for discovery before the first message")
+    wait_for_subscribers_s: float = param(0.0, "before starting, wait up to this long until every topic has a subscriber")
+    report_path: str = param("", "write the lateness report as JSON here (optional)")
+    late_threshold_ms: float = param(5.0, "lateness counted as late in the report")
+    drain_timeout_s: float = param(2.0, "at the end, wait this long for subscribers to acknowledge")
+    layout_file: str = param("", "layout YAML (for the recording rate)")
+
+    def check(self) -> None:
+        if not self.bag:
+            raise ReplayConfigError("parameter 'bag' is required (--ros-args -p bag:=path/to/bag)")
+
+    def config(self) -> ReplayConfig:
+        """The ROS-free replay configuration (validated)."""
+        return ReplayConfig(rate=self.rate, loop=self.loop, start_offset_s=self.start_offset_s,
+                            topics=tuple(t for t in self.topics if t), remap=parse_remap(self.remap),
+                            restamp=self.restamp, publish_clock=self.publish_clock)

@@ -9,14 +9,16 @@ from __future__ import annotations
 import queue
 import threading
 import time
+from collections import Counter
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from dextacwam_ros.bagio import open_bag
+from dextacwam_ros.core.timing import RollingStats
 from dextacwam_ros.replay.config import ReplayConfig
-from dextacwam_ros.replay.errors import ReplayConfigError
+from dextacwam_ros.replay.errors import ReplayConfigError, ReplayMessageError
 from dextacwam_ros.replay.stamps import has_leading_header, read_stamp_ns, with_stamp_ns
 from dextacwam_ros.replay.stats import LatenessStats
 from dextacwam_ros.replay.timeline import Timeline, make_timeline
@@ -36,9 +38,21 @@ class Progress:
     loop: int
     stats: LatenessStats
 
+    def line(self) -> str:
+        """One progress log line."""
+        pct = 100.0 * (self.published % max(self.per_loop, 1)) / max(self.per_loop, 1)
+        s = self.stats.summary()
+        return (f"loop {self.loop}: {pct:5.1f}% ({self.bag_pos_s:.1f}/{self.bag_span_s:.1f} s), {self.published} published, "
+                f"lateness p50 {s['p50_ms']:.2f} ms p99 {s['p99_ms']:.2f} ms")
+
 
 class Player:
-    """Replays one bag through a `publish(topic_out, cdr_bytes)` callback on the replay timeline."""
+    """Replays one bag through a `publish(topic_out, cdr_bytes)` callback on the replay timeline.
+
+    A message that cannot be restamped (too short for its Header) is not published: ReplayMessageError
+    naming the bag, topic and index, counted in `bad_messages` per topic, handed to `on_bad_message`.
+    Every statistic is bounded (`stats_window` values) however long a looping replay runs.
+    """
 
     def __init__(
         self,
@@ -49,12 +63,16 @@ class Player:
         mono_ns: Callable[[], int] = time.monotonic_ns,
         wall_ns: Callable[[], int] = time.time_ns,
         prefetch: int = 2000,
+        late_threshold_ms: float = 5.0,
+        stats_window: int = 100_000,
+        on_bad_message: Callable[[str, ReplayMessageError], None] | None = None,
     ) -> None:
         self.cfg = config
         self.publish = publish
         self.mono_ns = mono_ns
         self.wall_ns = wall_ns
         self.period_ns = int(period_ns)
+        self.bag_path = Path(bag_path)
         self.bag = open_bag(bag_path)
         types = {t: i.msgtype for t, i in self.bag.topics().items() if t not in self.bag.unknown_topics}
         self.topic_map = config.select(types)  # input -> output topic
@@ -68,8 +86,10 @@ class Player:
         self.per_loop = sum(self.bag.topics()[t].count for t in self.topic_map)
         self.timeline: Timeline | None = None
         self._mono_start = 0
-        self.stats = LatenessStats()
-        self.publish_ns: list[int] = []
+        self.stats = LatenessStats(stats_window, late_threshold_ms)
+        self.publish_ms = RollingStats(stats_window)  # duration of the publish() call
+        self.bad_messages: Counter[str] = Counter()
+        self.on_bad_message = on_bad_message
         self.loops_done = 0
         self.stop_event = threading.Event()
         self._q: queue.Queue[Any] = queue.Queue(maxsize=prefetch)
@@ -86,16 +106,19 @@ class Player:
             raise ReplayConfigError("no replayable topics left")
 
     # -- reading --------------------------------------------------------------------------------
-    def _iter_bag(self) -> Iterator[tuple[int, Any]]:
+    def _iter_bag(self) -> Iterator[tuple[int, int, Any]]:
+        """(loop, index of the message on its topic in the bag, message)."""
         t0 = self.bag.start_ns + int(round(self.cfg.start_offset_s * 1e9))
         loop = 0
         while not self.stop_event.is_set():
             n = 0
+            index: Counter[str] = Counter()
             for m in self.bag.messages(list(self.topic_map)):
+                index[m.topic] += 1
                 if m.log_time_ns < t0:
                     continue
                 n += 1
-                yield loop, m
+                yield loop, index[m.topic] - 1, m
             if not self.cfg.loop or n == 0:
                 return
             loop += 1
@@ -114,13 +137,17 @@ class Player:
         except BaseException as exc:  # noqa: BLE001 - re-raised on the publishing thread
             self._reader_error.append(exc)
         finally:
-            while True:
-                try:
-                    self._q.put(_END, timeout=0.1)
+            self._put_end()
+
+    def _put_end(self) -> None:
+        """Put the end marker for the publishing thread: retried while the queue is full, given up once stopped."""
+        while True:
+            try:
+                self._q.put(_END, timeout=0.1)
+                return
+            except queue.Full:
+                if self.stop_event.is_set():
                     return
-                except queue.Full:
-                    if self.stop_event.is_set():
-                        return
 
     # -- clocks ---------------------------------------------------------------------------------
     def replay_now_ns(self) -> int:
@@ -138,17 +165,32 @@ class Player:
         return self.timeline.bag_ns(now)[0]
 
     def _wait_until(self, due_mono: int) -> bool:
-        """Sleep until due_mono; False if stopped meanwhile."""
-        while True:
+        """Sleep until due_mono; False once stopped (also when the message is already due: nothing is
+        published after stop())."""
+        while not self.stop_event.is_set():
             left = due_mono - self.mono_ns()
             if left <= 0:
                 return True
-            if self.stop_event.is_set():
-                return False
             if left > SPIN_NS:
                 time.sleep(min(left - SPIN_NS, 50_000_000) / 1e9)
             else:
                 time.sleep(0)
+        return False
+
+    def _restamped(self, m: Any, index: int, loop: int, tl: Timeline) -> bytes | None:
+        """The bytes to publish: header.stamp on the replay clock for a restamped topic; None (counted) when
+        the message cannot be restamped."""
+        if m.topic not in self.restamp_topics:
+            return m.rawdata
+        where = f"{self.bag_path}: {m.topic} message {index} (log time {m.log_time_ns} ns)"
+        try:
+            orig = read_stamp_ns(m.rawdata, where)
+            return with_stamp_ns(m.rawdata, tl.replay_ns(orig if orig > 0 else m.log_time_ns, loop), where)
+        except ReplayMessageError as exc:
+            self.bad_messages[m.topic] += 1
+            if self.on_bad_message is not None:
+                self.on_bad_message(m.topic, exc)
+            return None
 
     # -- main loop ------------------------------------------------------------------------------
     def run(self, lead_s: float = 0.05, on_progress: Callable[[Progress], None] | None = None,
@@ -176,7 +218,7 @@ class Player:
         item = first
         try:
             while item is not _END:
-                loop, m = item
+                loop, index, m = item
                 if loop != loop_seen:
                     loop_seen = loop
                     if on_loop is not None:
@@ -184,13 +226,13 @@ class Player:
                 due_mono = self._mono_start + (tl.replay_ns(m.log_time_ns, loop) - tl.start_ns)
                 if not self._wait_until(due_mono):
                     break
-                data = m.rawdata
-                if m.topic in self.restamp_topics:
-                    orig = read_stamp_ns(data)
-                    data = with_stamp_ns(data, tl.replay_ns(orig if orig > 0 else m.log_time_ns, loop))
+                data = self._restamped(m, index, loop, tl)
+                if data is None:
+                    item = self._q.get()
+                    continue
                 t_pub = self.mono_ns()
                 self.publish(self.topic_map[m.topic], data)
-                self.publish_ns.append(self.mono_ns() - t_pub)
+                self.publish_ms.add((self.mono_ns() - t_pub) / 1e6)
                 self.stats.add(m.topic, t_pub - due_mono)
                 published += 1
                 if on_progress is not None and t_pub >= next_progress:
@@ -205,6 +247,18 @@ class Player:
         if self._reader_error:
             raise self._reader_error[0]
         return self.stats
+
+    def report(self) -> dict[str, Any]:
+        """The end-of-replay report: lateness summary, rate, per-topic counts, loops, publish() call times,
+        messages refused per topic."""
+        pub = self.publish_ms
+        return {**self.stats.summary(), "rate": self.cfg.rate, "per_topic": dict(self.stats.per_topic),
+                "loops": self.loops_done, "publish_call_p50_ms": 0.0 if not len(pub) else pub.p50,
+                "publish_call_p99_ms": 0.0 if not len(pub) else pub.p99, "bad_messages": dict(self.bad_messages)}
+
+    def stored_items(self) -> int:
+        """How many values the player's statistics hold (bounded by stats_window and the topic count)."""
+        return len(self.stats) + len(self.publish_ms) + len(self.stats.per_topic) + len(self.bad_messages)
 
     def stop(self) -> None:
         """Ask run() to return (thread-safe)."""

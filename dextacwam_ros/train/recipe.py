@@ -155,7 +155,7 @@ def run_recipe(recipe_path: Path, run_dir: Path, out: Path | None, workers: int 
         report["steps"]["dataset"] = {**old["dataset"], "reused": True}
     if not (ds_dir / "manifest.json").is_file():
         params = BuildParams(cameras=tuple(dp.get("cameras", ["head"])), val_fraction=float(dp.get("val_fraction", 0.1)),
-                             seed=seed)
+                             seed=seed, action_norm=str(dp.get("action_norm", BuildParams.action_norm)))
         timed("dataset", lambda: build_dataset(bags, ds_dir, params, progress=False))
     store = DatasetStore(ds_dir)
     stats = st.norm_stats(store)

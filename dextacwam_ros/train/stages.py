@@ -40,8 +40,9 @@ CACHE_FORMAT = "dextacwam_ros.latent_windows/1"
 
 
 def norm_stats(store: DatasetStore) -> NormStats:
-    """The dataset's q01/q99 as the NormStats embedded in every checkpoint (what the nodes denormalise with)."""
-    return NormStats.from_arrays(store.stats.norm_arrays())
+    """The dataset's q01/q99 as the NormStats embedded in every checkpoint (what the nodes denormalise with);
+    per chunk step when the dataset's action_norm is per_step."""
+    return NormStats.from_arrays(store.norm_arrays())
 
 
 # ---- stage 0: the VAE as an autoencoder ------------------------------------------------------------------
@@ -204,7 +205,7 @@ def window_latents(model: DexTacWAM, store: DatasetStore, ep_index: int, t: int,
         tac_true.append(model.compress(h, torch.cat([z_mem, z_fut.to(z_mem)], dim=2), pose))
         tac_deploy.append(model.compress(h, torch.cat([z_mem, z_now], dim=2), pose))
     token = stats.normalize_action(state_token_row(ep.state(t), lay)).astype(np.float32)
-    actions = stats.normalize_action(w.chunk.actions).astype(np.float32)
+    actions = stats.normalize_chunk(w.chunk.actions).astype(np.float32)
     return {
         "clean_true": torch.cat([torch.stack(vis_true), torch.stack(tac_true)]).half().numpy(),
         "clean_deploy": torch.cat([torch.stack(vis_mem), torch.stack(tac_deploy)]).half().numpy(),

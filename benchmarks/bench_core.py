@@ -1,7 +1,7 @@
 """Benchmark of the ROS-free core: per-call cost of the executor path and sync-vs-async idle time.
 
-Run: .venv/bin/python -m dextacwam_ros.core.bench_core [--write docs/benchmarks.md]
-Prints every figure; --write replaces only the "## Core (ROS-free logic)" section of the file.
+Run: .venv/bin/python -m benchmarks.bench_core [--write docs/benchmarks.md]
+Prints every figure; --write replaces only this benchmark's section of the file (benchmarks.report).
 """
 
 from __future__ import annotations
@@ -9,13 +9,13 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import re
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
+from benchmarks.report import write_section
 from dextacwam_ros.core import se3
 from dextacwam_ros.core.chunk import Chunk
 from dextacwam_ros.core.executor import ChunkExecutor, ExecutorParams
@@ -23,9 +23,16 @@ from dextacwam_ros.core.pose_history import PoseHistory
 from dextacwam_ros.core.preprocess import tactile_to_model, to_model_image
 from dextacwam_ros.core.sync_client import simulate_async, simulate_sync
 from dextacwam_ros.core.tactile_health import HandHealth
+from dextacwam_ros.core.timing import summarize
 from dextacwam_ros.layout import Layout, load_layout
 
 HEADING = "## Core (ROS-free logic)"
+TAG = "core-bench"
+
+
+def _p50_p99_max(a: np.ndarray) -> tuple[float, float, float]:
+    s = summarize(a, (50.0, 99.0))
+    return s["p50"], s["p99"], s["max"]
 
 
 def _time_us(fn: Callable[[int], object], n: int) -> tuple[float, float, float]:
@@ -35,7 +42,7 @@ def _time_us(fn: Callable[[int], object], n: int) -> tuple[float, float, float]:
         t = time.perf_counter_ns()
         fn(i)
         out[i] = (time.perf_counter_ns() - t) / 1e3
-    return float(np.percentile(out, 50)), float(np.percentile(out, 99)), float(out.max())
+    return _p50_p99_max(out)
 
 
 def _chunk(lay: Layout, t0: int, cid: int, rng: np.random.Generator, smooth: bool = True) -> Chunk:
@@ -83,7 +90,7 @@ def bench_calls(lay: Layout) -> list[tuple[str, tuple[float, float, float]]]:
             if status in by_status and (smooth or status == "CLAMPED"):
                 a = np.asarray(by_status[status])
                 name = f"ChunkExecutor.tick, {status}{label}" if smooth else f"ChunkExecutor.tick{label}"
-                rows.append((name, (float(np.percentile(a, 50)), float(np.percentile(a, 99)), float(a.max()))))
+                rows.append((name, _p50_p99_max(a)))
 
     h = PoseHistory(max_age_ns=2 * 10**9)
     for k in range(60):
@@ -126,7 +133,7 @@ def render(calls: list[tuple[str, tuple[float, float, float]]], idle: list[tuple
     lines = [
         HEADING,
         "",
-        "Measured by `.venv/bin/python -m dextacwam_ros.core.bench_core --write docs/benchmarks.md` on "
+        "Measured by `.venv/bin/python -m benchmarks.bench_core --write docs/benchmarks.md` on "
         f"{platform.machine()} ({os.cpu_count()} cores), Python {platform.python_version()}, "
         f"load average {load[0]:.1f} at the end of the run. The machine was shared with other agents' jobs "
         "(concurrent load), so maxima and p99 include their interference.",
@@ -153,16 +160,6 @@ def render(calls: list[tuple[str, tuple[float, float, float]]], idle: list[tuple
     return "\n".join(lines)
 
 
-def write_section(path: Path, section: str) -> None:
-    text = path.read_text(encoding="utf-8") if path.exists() else "# Benchmarks\n\n"
-    pat = re.compile(rf"^{re.escape(HEADING)}\n.*?(?=^## |\Z)", re.S | re.M)
-    if pat.search(text):
-        text = pat.sub(lambda _m: section, text)
-    else:
-        text = text.rstrip("\n") + "\n\n" + section
-    path.write_text(text, encoding="utf-8")
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--write", type=Path, help="markdown file whose core section is replaced")
@@ -173,7 +170,7 @@ def main() -> None:
     section = render(calls, idle)
     print(section)
     if args.write:
-        write_section(args.write, section)
+        write_section(args.write, TAG, section)
 
 
 if __name__ == "__main__":

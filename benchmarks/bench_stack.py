@@ -1,6 +1,6 @@
 """Full-stack benchmark: the demo bag through all five nodes, asynchronous vs synchronous, one run.
 
-    python -m dextacwam_ros.bench_stack [--bag bags/demo] [--write docs/benchmarks.md]
+    python -m benchmarks.bench_stack [--bag bags/demo] [--write docs/benchmarks.md]
 
 Runs the bring-up twice back to back on the same machine — the stack as shipped (asynchronous
 inference, latency-matched executor) and the same stack driven synchronously (infer, then play
@@ -20,10 +20,11 @@ import sys
 import time
 from pathlib import Path
 
+from benchmarks.report import write_section
 from dextacwam_ros.layout import params_dir
 
 ROOT = Path(__file__).resolve().parent.parent
-BEGIN, END = "<!-- stack-bench:begin -->", "<!-- stack-bench:end -->"
+TAG = "stack-bench"
 
 
 def run_once(bag: Path, out: Path, synchronous: bool, domain: int) -> dict:
@@ -56,25 +57,31 @@ def render(a: dict, s: dict, bag: Path) -> str:
         return f"{100.0 * idle / max(n, 1):.1f} %"
 
     rows = [
-        ("executor tick jitter p50 / p99 / max (ms)", lambda r: f"{_f(r['summary']['tick_jitter_ms.p50'], 2)} / {_f(r['summary']['tick_jitter_ms.p99'], 2)} / {_f(r['summary']['tick_jitter_ms.max'], 2)}"),
+        ("executor tick jitter p50 / p99 / max (ms)",
+         lambda r: f"{_f(r['summary']['tick_jitter_ms.p50'], 2)} / {_f(r['summary']['tick_jitter_ms.p99'], 2)} / "
+                   f"{_f(r['summary']['tick_jitter_ms.max'], 2)}"),
         ("commands published (rate Hz)", lambda r: f"{r['run']['commands']} ({_f(r['run']['command_rate_hz'], 2)})"),
         ("idle (starved) ticks", lambda r: f"{_f(r['summary']['idle_ticks'], 0)} ({idle_frac(r)})"),
         ("holds during warm-up (before the 3rd chunk)", lambda r: _f(r["summary"].get("idle_ticks_warmup"), 0)),
         ("holds after the bag's state stream ended (not idle)", lambda r: _f(r["summary"].get("held_inputs_stopped"), 0)),
         ("chunks published / period p50 (ms)", lambda r: f"{r['run']['chunks_received']} / {_f(r['run']['chunk_period_ms.p50'], 0)}"),
-        ("obs -> chunk p50 / p95 (ms), incl. tactile compression", lambda r: f"{_f(r['summary']['obs_to_chunk_ms.p50'], 0)} / {_f(r['summary']['obs_to_chunk_ms.p95'], 0)}"),
-        ("  model compute p50 (ms): compressor + encode + WM + action", lambda r: _f(r["summary"]["model_compute_ms.p50"], 0)),
-        ("  not model compute p50 (ms)", lambda r: _f(r["summary"]["obs_to_chunk_non_model_ms.p50"], 1)),
-        ("    of which before the latents arrive / after (ms)", lambda r: f"{_f(r['summary'].get('non_model_before_latents_ms.p50'), 1)} / {_f(r['summary'].get('non_model_after_latents_ms.p50'), 1)}"),
-        ("  world model / cached action steps / visual encode p50 (ms)", lambda r: f"{_f(r['summary']['world_model_ms.p50'], 0)} / {_f(r['summary']['action_steps_ms.p50'], 0)} / {_f(r['summary']['visual_encode_ms.p50'], 0)}"),
-        ("  tactile compression compute p50 (ms, per hand)", lambda r: _f(r["summary"]["compress_compute_ms.p50"], 0)),
+        ("obs -> chunk p50 / p95 (ms), incl. tactile compression",
+         lambda r: f"{_f(r['summary']['obs_to_chunk_ms.p50'], 0)} / {_f(r['summary']['obs_to_chunk_ms.p95'], 0)}"),
+        ("  request -> latents received p50 (ms): capture wait + compression + transport",
+         lambda r: _f(r["summary"].get("request_to_latents_ms.p50"), 0)),
+        ("  inference compute p50 (ms): encode + WM + action", lambda r: _f(r["summary"]["model_compute_ms.p50"], 0)),
+        ("  after the latents, not model compute p50 (ms)", lambda r: _f(r["summary"].get("non_model_after_latents_ms.p50"), 1)),
+        ("  world model / cached action steps / visual encode p50 (ms)",
+         lambda r: f"{_f(r['summary']['world_model_ms.p50'], 0)} / {_f(r['summary']['action_steps_ms.p50'], 0)} / "
+                   f"{_f(r['summary']['visual_encode_ms.p50'], 0)}"),
+        ("  tactile compression compute p50 (ms, both hands)", lambda r: _f(r["summary"]["compress_compute_ms.p50"], 0)),
         ("chunk -> first command p50 (ms)", lambda r: _f(r["summary"]["chunk_to_first_command_ms.p50"], 1)),
         ("obs -> first command p50 (ms)", lambda r: _f(r["summary"]["obs_to_command_ms.p50"], 0)),
         ("skipped steps (latency matching)", lambda r: _f(r["summary"]["skipped_steps"], 0)),
         ("clamped ticks", lambda r: _f(r["summary"]["clamped_ticks"], 0)),
     ]
-    lines = [BEGIN, "## Stack (issue 4): demo bag through all five nodes", "",
-             f"`python -m dextacwam_ros.bench_stack` on {platform.machine()}, {os.cpu_count()} cores, Python "
+    lines = ["## Stack: demo bag through all five nodes", "",
+             f"`python -m benchmarks.bench_stack` on {platform.machine()}, {os.cpu_count()} cores, Python "
              f"{platform.python_version()}, tiny model config, bag `{bag.name}`; both modes measured back to back in "
              f"one run on the same machine. Load average at the end: {os.getloadavg()[0]:.2f}.", "",
              "| figure | asynchronous (shipped) | synchronous (authors' client) |", "|---|---:|---:|"]
@@ -86,17 +93,8 @@ def render(a: dict, s: dict, bag: Path) -> str:
     idle_a, idle_s = sa["idle_ticks"] or 0, ss["idle_ticks"] or 0
     warm_a, warm_s = sa.get("idle_ticks_warmup") or 0, ss.get("idle_ticks_warmup") or 0
     lines += ["", f"Idle ticks removed by asynchronous inference: {_f(idle_s, 0)} -> {_f(idle_a, 0)}, and "
-              f"{_f(warm_s, 0)} -> {_f(warm_a, 0)} before the 3rd chunk (over {rs['commands']} and {ra['commands']} commands).", END]
+              f"{_f(warm_s, 0)} -> {_f(warm_a, 0)} before the 3rd chunk (over {rs['commands']} and {ra['commands']} commands)."]
     return "\n".join(lines) + "\n"
-
-
-def write_section(doc: Path, text: str) -> None:
-    old = doc.read_text(encoding="utf-8") if doc.exists() else "# Benchmarks\n"
-    if BEGIN in old and END in old:
-        new = old[: old.index(BEGIN)] + text + old[old.index(END) + len(END) + 1:]
-    else:
-        new = old.rstrip() + "\n\n" + text
-    doc.write_text(new, encoding="utf-8")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -111,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
     text = render(asy, syn, a.bag)
     print(text)
     if a.write:
-        write_section(a.write, text)
+        write_section(a.write, TAG, text)
         print(f"wrote {a.write}")
     return 0
 

@@ -1,6 +1,6 @@
 """Replay benchmark: publish lateness of bag_replay at 1x and the highest sustained rate; reader and generator speed.
 
-    python -m dextacwam_ros.replay.bench [--bag bags/demo] [--rates 1,2,4,8,16] [--write-doc]
+    python -m benchmarks.bench_replay [--bag bags/demo] [--rates 1,2,4,8,16] [--write-doc]
 
 Each rate runs the real bag_replay node (a separate process, console entry point) against a
 subscriber in this process that takes every replayed topic, over Fast DDS LARGE_DATA on localhost.
@@ -23,12 +23,15 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
+from benchmarks.report import write_section
+from dextacwam_ros import stack
 from dextacwam_ros.bagio import open_bag
 from dextacwam_ros.ros_env import configure_ros_env
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "benchmarks.md"
-HEADING = "## Recordings and replay (issue 3)"
+HEADING = "## Recordings and replay"
+TAG = "replay-bench"
 
 
 def _run_rate(bag: Path, rate: float, topics: dict[str, str], timeout_s: float) -> dict[str, Any]:
@@ -51,7 +54,8 @@ def _run_rate(bag: Path, rate: float, topics: dict[str, str], timeout_s: float) 
         return _f
 
     for t, mt in topics.items():
-        node.create_subscription(RclpyFactory.msg_class(mt), t, cb(t), QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE), raw=True)
+        node.create_subscription(RclpyFactory.msg_class(mt), t, cb(t), QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE),
+                                 raw=True)
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
     spin = threading.Thread(target=ex.spin, daemon=False)
@@ -63,7 +67,8 @@ def _run_rate(bag: Path, rate: float, topics: dict[str, str], timeout_s: float) 
                "-p", "wait_for_subscribers_s:=20.0",
                "-p", "progress_period_s:=1000.0"]
         t0 = time.monotonic()
-        proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout_s)
+        env = {**os.environ, **stack.node("bag_replay").priority_env()}  # its real-time priorities, as the bring-up gives them
+        proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout_s, env=env)
         wall = time.monotonic() - t0
         time.sleep(0.5)  # let the last messages arrive
         ex.shutdown()
@@ -157,12 +162,13 @@ def render(results: list[dict[str, Any]], reader: dict[str, float], gen_s: float
     size_mb = sum(f.stat().st_size for f in bag.iterdir()) / 1e6 if bag.is_dir() else bag.stat().st_size / 1e6
     lines = [
         HEADING, "",
-        f"Measured by `python -m dextacwam_ros.replay.bench` on `{bag.relative_to(ROOT) if bag.is_relative_to(ROOT) else bag}` "
+        f"Measured by `python -m benchmarks.bench_replay` on `{bag.relative_to(ROOT) if bag.is_relative_to(ROOT) else bag}` "
         f"({size_mb:.1f} MB, {reader['messages']} messages, {reader['mbytes']:.0f} MB of raw CDR: 3 rgb8 240x320 cameras, "
         "10 mono8 240x320 tactile streams, joints, poses, commands, wrenches at 30 Hz). This machine: 2 shared cores, "
         f"**figures taken under concurrent load from other agents** (load average {load_before} before, {load_after} after). "
         "Lateness = time the message was handed to `publish()` minus its due time on the replay timeline; bag_replay "
-        "(defaults: publishing thread at SCHED_FIFO 30) runs as its own process, a subscriber to every topic in another, Fast DDS LARGE_DATA on localhost.", "",
+        "(defaults: publishing thread at SCHED_FIFO 30) runs as its own process, a subscriber to every topic in another, "
+        "Fast DDS LARGE_DATA on localhost.", "",
         "| rate | messages | received | lateness p50 | p99 | max | median of last 10 % | publish() p50 / p99 | wall | sustained |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
@@ -176,7 +182,8 @@ def render(results: list[dict[str, Any]], reader: dict[str, float], gen_s: float
     one = next((r for r in results if r["rate"] == 1.0), None)
     lines += [""]
     if one is not None:
-        lines.append(f"- 1x: p99 publish lateness **{one['p99_ms']:.2f} ms** (target <= 5 ms: {'met' if one['p99_ms'] <= 5.0 else 'not met'}).")
+        lines.append(f"- 1x: p99 publish lateness **{one['p99_ms']:.2f} ms** "
+                     f"(target <= 5 ms: {'met' if one['p99_ms'] <= 5.0 else 'not met'}).")
     lines += [
         f"- Highest sustained rate factor: **{max(sustained):g}x**" if sustained else "- No rate was sustained.",
         "  (sustained = the replay keeps its schedule: median lateness of the last 10 % <= 5 ms and p99 <= 10 ms;",
@@ -193,18 +200,6 @@ def render(results: list[dict[str, Any]], reader: dict[str, float], gen_s: float
         "",
     ]
     return "\n".join(lines)
-
-
-def write_section(text: str, doc: Path = DOC) -> None:
-    """Replace (or append) this benchmark's section in docs/benchmarks.md, leaving other sections alone."""
-    old = doc.read_text(encoding="utf-8") if doc.exists() else "# Benchmarks\n\n"
-    start = old.find(HEADING)
-    if start < 0:
-        new = old.rstrip("\n") + "\n\n" + text
-    else:
-        nxt = old.find("\n## ", start + len(HEADING))
-        new = old[:start] + text.rstrip("\n") + "\n" + ("" if nxt < 0 else "\n" + old[nxt + 1:])
-    doc.write_text(new if new.endswith("\n") else new + "\n", encoding="utf-8")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -235,7 +230,7 @@ def main(argv: list[str] | None = None) -> int:
     text = render(results, reader, gen_s, bag, load_before, _load(), touch)
     print(text)
     if args.write_doc:
-        write_section(text)
+        write_section(DOC, TAG, text)
     return 0
 
 

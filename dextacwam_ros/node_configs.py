@@ -1,0 +1,64 @@
+"""Which config dataclasses each node's ROS parameters come from (ROS-free; one place).
+
+Every parameter a node declares from these is a dataclass field (core.params.param): its default, its
+description and its validation. `params/stack.yaml` sets values for some of them; a test checks that
+every key there is such a parameter and equals its field's default, so the file, the node defaults
+and the generated parameter table in docs/architecture.md cannot disagree.
+"""
+
+from __future__ import annotations
+
+from dextacwam_ros.core.chunk_intake import ExecutorNodeParams
+from dextacwam_ros.core.executor import ExecutorParams
+from dextacwam_ros.core.params import fields_of
+from dextacwam_ros.core.preprocess import CameraIngestParams
+from dextacwam_ros.core.rtc import RTCParams, SwitchParams
+from dextacwam_ros.core.run_report import MonitorParams
+from dextacwam_ros.core.scheduler import SchedulerParams
+from dextacwam_ros.core.tactile_health import HealthParamsS, TactileIngestParams
+from dextacwam_ros.policy.capture import CaptureParams
+from dextacwam_ros.policy.chunk_policy import PolicyParams
+from dextacwam_ros.policy.gate import GateParams
+from dextacwam_ros.policy.loading import ModelSource
+from dextacwam_ros.policy.observation import ObservationParams
+from dextacwam_ros.replay.config import ReplayParams
+
+NODE_CONFIGS: dict[str, tuple[tuple[type, str], ...]] = {
+    "executor_node": ((ExecutorParams, ""), (ExecutorNodeParams, ""), (SwitchParams, "")),
+    "inference_node": ((ModelSource, ""), (PolicyParams, ""), (ObservationParams, ""), (GateParams, ""),
+                       (SchedulerParams, "scheduler."), (SwitchParams, ""), (RTCParams, "rtc.")),
+    "compressor_node": ((ModelSource, ""), (CaptureParams, "")),
+    "tactile_node": ((TactileIngestParams, ""), (HealthParamsS, "health.")),
+    "camera_node": ((CameraIngestParams, ""),),
+    "monitor_node": ((MonitorParams, ""),),
+    "bag_replay": ((ReplayParams, ""),),
+}
+
+
+def node_parameters(node: str) -> list[tuple[str, object, str]]:
+    """(name, default, description) of every dataclass-backed parameter of the node."""
+    return [row for cls, prefix in NODE_CONFIGS.get(node, ()) for row in fields_of(cls, prefix)]
+
+
+BEGIN, END = "<!-- node-params:begin -->", "<!-- node-params:end -->"
+
+
+def render_table() -> str:
+    """The parameter table of docs/architecture.md (generated; `python -m dextacwam_ros.node_configs`)."""
+    lines = [BEGIN, "| node | parameter | default | what |", "|---|---|---|---|"]
+    for node in NODE_CONFIGS:
+        for name, default, doc in node_parameters(node):
+            lines.append(f"| {node} | `{name}` | `{default!r}` | {doc.replace('|', '/')} |")
+    return "\n".join([*lines, END])
+
+
+if __name__ == "__main__":
+    import sys
+    from pathlib import Path
+
+    doc = Path(__file__).resolve().parent.parent / "docs" / "architecture.md"
+    text = doc.read_text(encoding="utf-8")
+    if "--write" in sys.argv and BEGIN in text:
+        text = text[: text.index(BEGIN)] + render_table() + text[text.index(END) + len(END):]
+        doc.write_text(text, encoding="utf-8")
+    print(render_table())
