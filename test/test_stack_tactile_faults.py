@@ -1,6 +1,6 @@
 """Tactile sensor faults, recorded into a bag and replayed through the whole stack:
-a long blank run makes the hand unavailable (ERROR) -> no chunk from it, the executor holds; live
-frames again -> recovery; a short blank run is filled (WARN) and chunks keep coming."""
+a short blank run is filled (WARN) and the hand stays in use; a long blank run makes the hand
+unavailable (ERROR) -> no chunk from it, the executor holds; live frames again -> recovery."""
 
 from __future__ import annotations
 
@@ -13,8 +13,10 @@ import msg_adapters as ma
 
 pytestmark = pytest.mark.timeout(900)
 
+# The short gap comes first, so the chunks after the long gap's recovery are also chunks from after
+# it: the test never depends on how much of the bag is left when the replay's last chunk comes.
+SHORT = (1.5, 1.6)  # right thumb blank for 3 frames: filled with the last good frame
 LONG = (3.5, 6.0)   # left index blank for 75 frames: the left hand becomes unavailable
-SHORT = (7.5, 7.6)  # right thumb blank for 3 frames: filled with the last good frame
 SHORT_FRAMES = 3
 
 
@@ -63,9 +65,10 @@ def test_blank_finger_short_gap_filled_long_gap_holds_then_recovers(tmp_path):
 
         probe.wait_for(lambda: filled() >= 1, 60, "right thumb's short gap filled (tactile_node right.thumb.filled)")
         assert filled() <= SHORT_FRAMES, f"{filled()} right-thumb frames filled, the short gap has {SHORT_FRAMES}"
-        # a filled short gap never withholds the hand: chunks go on from observations after it
+        # a filled short gap never withholds the hand: chunks go on from observations after it (the
+        # chunks after the long gap's recovery are such chunks), and the right hand is never unavailable
         short_end_ns = start_ns + int(SHORT[1] * 1e9)
-        probe.wait_for(lambda: any(s > short_end_ns for s in probe.chunk_stamps), 60, "chunks go on through a filled short gap")
+        assert any(s > short_end_ns for s in chunk_t0), "no chunk from an observation after the filled short gap"
         assert not [d for d in probe.diag if d.name == right and "withheld" in d.message and "unavailable" in d.message], \
             "a filled short gap made the right hand unavailable"
         assert not b.dead(), [c.name for c in b.dead()]

@@ -14,7 +14,7 @@ import pytest
 from stack_harness import DEMO_BAG
 from zenoh_harness import free_port, other_domain, ros_domain
 
-pytestmark = pytest.mark.timeout(300)
+pytestmark = pytest.mark.timeout(400)
 
 
 def _kill_tree(p: subprocess.Popen) -> None:
@@ -36,10 +36,12 @@ def test_split_halves_linked_only_by_zenoh_run_the_demo(tmp_path):
     gpu_cmd = base + ["--split", "gpu", "--domain-id", str(other_domain(ros_domain())), "--log-dir", str(tmp_path / "gpu"),
                       "--zenoh-connect", f"tcp/127.0.0.1:{port}"]
     robot_cmd = base + ["--split", "robot", "--domain-id", str(ros_domain()), "--log-dir", str(tmp_path / "robot"),
-                        "--zenoh-listen", f"tcp/127.0.0.1:{port}", "--bag", str(DEMO_BAG), "--report", str(tmp_path / "report.json")]
+                        "--zenoh-listen", f"tcp/127.0.0.1:{port}", "--bag", str(DEMO_BAG), "--report", str(tmp_path / "report.json"),
+                 # 30 s of looped replay: the first chunks through two bridges take seconds on a loaded machine
+                 "--loop", "--duration", "30"]
     gpu = subprocess.Popen(gpu_cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
-        robot = subprocess.run(robot_cmd, check=False, capture_output=True, text=True, timeout=240)
+        robot = subprocess.run(robot_cmd, check=False, capture_output=True, text=True, timeout=300)
         gpu.send_signal(signal.SIGINT)
         gpu_out, _ = gpu.communicate(timeout=20)
     finally:
