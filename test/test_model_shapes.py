@@ -87,6 +87,21 @@ def test_encoders_shapes_one_slot_per_memory_frame_two_per_future_clip(tiny):
     assert not any(p.requires_grad for p in m.vae.parameters())  # frozen
 
 
+def test_encoding_in_smaller_vae_passes_gives_the_same_latents(tiny):
+    """frames_per_pass / fingers_per_pass only bound the activation memory: every frame and clip is
+    encoded alone by the VAE either way, so the latents agree with the all-at-once pass."""
+    cfg, m = tiny
+    g = torch.Generator().manual_seed(3)
+    fingers = torch.randint(0, 256, (2, 5, 192, 256), dtype=torch.uint8, generator=g)
+    with torch.inference_mode():
+        whole = m.encode_tactile_frames(fingers)
+        for k in (1, 3):
+            torch.testing.assert_close(m.encode_tactile_frames(fingers, frames_per_pass=k), whole, rtol=1e-4, atol=1e-5)
+        fut = m.encode_tactile_future(fingers[1])
+        torch.testing.assert_close(m.encode_tactile_future(fingers[1], fingers_per_pass=2), fut, rtol=1e-4, atol=1e-5)
+    assert not torch.equal(whole[0], whole[1])  # distinct inputs: the comparison is not of constants
+
+
 def test_encoders_refuse_wrong_dtype_and_shape(tiny):
     _, m = tiny
     with pytest.raises(ObservationError, match=r"frames_u8: dtype torch.float32; expected torch.uint8"):

@@ -69,25 +69,34 @@ class DexTacWAM(nn.Module):
         return encode_mode(self.vae, x, normalize=True)
 
     @torch.no_grad()
-    def encode_tactile_frames(self, fing_u8: torch.Tensor) -> torch.Tensor:
-        """Gray uint8 [N, 5, H, W] -> [N, 5, C, 1, h, w]; each frame encoded alone (memory frames)."""
+    def encode_tactile_frames(self, fing_u8: torch.Tensor, frames_per_pass: int | None = None) -> torch.Tensor:
+        """Gray uint8 [N, 5, H, W] -> [N, 5, C, 1, h, w]; each frame encoded alone (memory frames).
+
+        frames_per_pass: at most this many frames per VAE encoder pass (None: all at once). The
+        encoder's full-resolution activations scale with it; on a CPU, smaller passes are slower
+        (one frame per pass: 2x the time of one hand's five frames at once on the tiny config)."""
         hh, ww = self.cfg.image_hw
         nf = self.cfg.fingers_per_hand
         fing_u8 = as_uint8_tensor("fing_u8", fing_u8, (-1, nf, hh, ww))
         n = fing_u8.shape[0]
         rgb = self.gray_to_rgb(_to_unit(fing_u8, self.device, self.vae_dtype)).reshape(n * nf, 3, hh, ww)
-        z = encode_mode(self.vae, rgb[:, :, None], normalize=False)
+        step = n * nf if frames_per_pass is None else max(1, int(frames_per_pass))
+        z = torch.cat([encode_mode(self.vae, rgb[i:i + step, :, None], normalize=False)
+                       for i in range(0, n * nf, step)])
         return z.reshape(n, nf, *z.shape[1:])
 
     @torch.no_grad()
-    def encode_tactile_future(self, fing_u8: torch.Tensor) -> torch.Tensor:
-        """Gray uint8 [5, H, W] -> [5, C, 2, h, w]: the current frame repeated 9x, encoded as ONE clip."""
+    def encode_tactile_future(self, fing_u8: torch.Tensor, fingers_per_pass: int | None = None) -> torch.Tensor:
+        """Gray uint8 [5, H, W] -> [5, C, 2, h, w]: the current frame repeated 9x, encoded as ONE clip
+        per finger (fingers_per_pass: at most this many fingers' clips per VAE pass; None: all)."""
         hh, ww = self.cfg.image_hw
         nf = self.cfg.fingers_per_hand
         fing_u8 = as_uint8_tensor("fing_u8", fing_u8, (nf, hh, ww))
         rgb = self.gray_to_rgb(_to_unit(fing_u8, self.device, self.vae_dtype)[None])[0]  # [5, 3, H, W]
-        clip = rgb[:, :, None].expand(nf, 3, self.cfg.video_chunk_frames, hh, ww)
-        return encode_mode(self.vae, clip.contiguous(), normalize=False)
+        step = nf if fingers_per_pass is None else max(1, int(fingers_per_pass))
+        t = self.cfg.video_chunk_frames
+        return torch.cat([encode_mode(self.vae, rgb[i:i + step, :, None].expand(-1, 3, t, hh, ww).contiguous(),
+                                      normalize=False) for i in range(0, nf, step)])
 
     def tactile_latents(self, gray: torch.Tensor) -> torch.Tensor:
         """Differentiable stage-1 path: gray [N, 5, T, H, W] in [-1, 1] -> adapter -> frozen VAE.

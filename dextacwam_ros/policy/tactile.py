@@ -115,9 +115,11 @@ def future_is_repeated_frame(model: Any, layout: Layout, tol: float = 1e-4) -> t
     h, w = layout.image_hw
     g = torch.Generator().manual_seed(0)
     frames = torch.randint(0, 256, (len(layout.fingers), h, w), dtype=torch.uint8, generator=g)
+    # one finger per VAE pass: the 9-frame clips of all five fingers at once set the compressor process's
+    # peak memory (+70 MB on the tiny config, measured), for a check that runs once
     with torch.inference_mode():
-        clip = model.encode_tactile_future(frames)
-        one = model.encode_tactile_frames(frames[None])[0]
+        clip = model.encode_tactile_future(frames, fingers_per_pass=1)
+        one = model.encode_tactile_frames(frames[None], frames_per_pass=1)[0]
     err = float((clip - one.expand_as(clip)).abs().max())
     return err <= tol * max(1.0, float(clip.abs().max())), err
 
