@@ -8,6 +8,7 @@ and the generated parameter table in docs/architecture.md cannot disagree.
 
 from __future__ import annotations
 
+from dextacwam_ros.bridge.config import BridgeParams
 from dextacwam_ros.core.chunk_intake import ExecutorNodeParams
 from dextacwam_ros.core.executor import ExecutorParams
 from dextacwam_ros.core.params import fields_of
@@ -15,6 +16,7 @@ from dextacwam_ros.core.preprocess import CameraIngestParams
 from dextacwam_ros.core.rtc import RTCParams, SwitchParams
 from dextacwam_ros.core.run_report import MonitorParams
 from dextacwam_ros.core.scheduler import SchedulerParams
+from dextacwam_ros.core.stack_params import StackNodeParams
 from dextacwam_ros.core.tactile_health import HealthParamsS, TactileIngestParams
 from dextacwam_ros.policy.capture import CaptureParams
 from dextacwam_ros.policy.chunk_policy import PolicyParams
@@ -23,21 +25,28 @@ from dextacwam_ros.policy.loading import ModelSource
 from dextacwam_ros.policy.observation import ObservationParams
 from dextacwam_ros.replay.config import ReplayParams
 
+# What every StackNode (nodes/common.py) declares first, before the configs of its own. bag_replay is a
+# plain rclpy node: its layout_file is ReplayParams'.
+COMMON: tuple[tuple[type, str], ...] = ((StackNodeParams, ""),)
+
+# Keyed by the name a node gives itself in code (a launch file may rename it: zenoh_bridge_<side>).
 NODE_CONFIGS: dict[str, tuple[tuple[type, str], ...]] = {
-    "executor_node": ((ExecutorParams, ""), (ExecutorNodeParams, ""), (SwitchParams, "")),
-    "inference_node": ((ModelSource, ""), (PolicyParams, ""), (ObservationParams, ""), (GateParams, ""),
+    "executor_node": (*COMMON, (ExecutorParams, ""), (ExecutorNodeParams, ""), (SwitchParams, "")),
+    "inference_node": (*COMMON, (ModelSource, ""), (PolicyParams, ""), (ObservationParams, ""), (GateParams, ""),
                        (SchedulerParams, "scheduler."), (SwitchParams, ""), (RTCParams, "rtc.")),
-    "compressor_node": ((ModelSource, ""), (CaptureParams, "")),
-    "tactile_node": ((TactileIngestParams, ""), (HealthParamsS, "health.")),
-    "camera_node": ((CameraIngestParams, ""),),
-    "monitor_node": ((MonitorParams, ""),),
+    "compressor_node": (*COMMON, (ModelSource, ""), (CaptureParams, "")),
+    "tactile_node": (*COMMON, (TactileIngestParams, ""), (HealthParamsS, "health.")),
+    "camera_node": (*COMMON, (CameraIngestParams, ""),),
+    "monitor_node": (*COMMON, (MonitorParams, ""),),
+    "zenoh_bridge": (*COMMON, (BridgeParams, ""),),
     "bag_replay": ((ReplayParams, ""),),
 }
 
 
-def node_parameters(node: str) -> list[tuple[str, object, str]]:
-    """(name, default, description) of every dataclass-backed parameter of the node."""
-    return [row for cls, prefix in NODE_CONFIGS.get(node, ()) for row in fields_of(cls, prefix)]
+def node_parameters(node: str, common: bool = True) -> list[tuple[str, object, str]]:
+    """(name, default, description) of every parameter the node declares (common=False: less COMMON's)."""
+    return [row for cls, prefix in NODE_CONFIGS.get(node, ()) if common or (cls, prefix) not in COMMON
+            for row in fields_of(cls, prefix)]
 
 
 BEGIN, END = "<!-- node-params:begin -->", "<!-- node-params:end -->"
@@ -46,9 +55,12 @@ BEGIN, END = "<!-- node-params:begin -->", "<!-- node-params:end -->"
 def render_table() -> str:
     """The parameter table of docs/architecture.md (generated; `python -m dextacwam_ros.node_configs`)."""
     lines = [BEGIN, "| node | parameter | default | what |", "|---|---|---|---|"]
-    for node in NODE_CONFIGS:
-        for name, default, doc in node_parameters(node):
-            lines.append(f"| {node} | `{name}` | `{default!r}` | {doc.replace('|', '/')} |")
+    others = [node for node, configs in NODE_CONFIGS.items() if configs[:len(COMMON)] != COMMON]
+    shared = "every node" + (f" but {', '.join(others)}" if others else "")
+    rows = [(shared, row) for cls, prefix in COMMON for row in fields_of(cls, prefix)]
+    rows += [(node, row) for node in NODE_CONFIGS for row in node_parameters(node, common=False)]
+    for node, (name, default, doc) in rows:
+        lines.append(f"| {node} | `{name}` | `{default!r}` | {doc.replace('|', '/')} |")
     return "\n".join([*lines, END])
 
 

@@ -312,6 +312,29 @@ def test_per_step_dataset_normalises_chunks_per_step(built, tmp_path):
         BuildParams(action_norm="per_frame").resolved(LAY)
 
 
+def test_window_actions_norm_is_norm_stats_normalize_chunk_bit_for_bit(built):
+    """Window.actions_norm comes from NormStats.normalize_chunk (one implementation): per dimension and per
+    step, bit-identical to the manifest stats' own quantile formula (KeyStats.to_unit) it replaced."""
+    for norm in ("per_dim", "per_step"):
+        st = DatasetStore(built[0])
+        st.manifest["params"]["action_norm"] = norm
+        ks = st.stats.action if norm == "per_dim" else st.stats["action_step"]
+        assert st.norm_stats.per_step == (norm == "per_step")
+        ep = st.episodes_of("train")[0]
+        for t in (0, 3, ep.n_frames - 1):  # a full chunk and the padded ones at the end
+            w = ep.window(t)
+            a = w.chunk.actions
+            old = ks.to_unit(np.asarray(a).reshape(-1)).reshape(np.shape(a)) if norm == "per_step" else ks.to_unit(a)
+            assert w.actions_norm.dtype == np.float32 and w.actions_norm.shape == a.shape
+            np.testing.assert_array_equal(w.actions_norm, old)
+            np.testing.assert_array_equal(w.actions_norm, NormStats.from_arrays(st.norm_arrays()).normalize_chunk(a))
+    # the stats follow a change of action_norm (not a stale cache)
+    st = DatasetStore(built[0])
+    assert not st.norm_stats.per_step
+    st.manifest["params"]["action_norm"] = "per_step"
+    assert st.norm_stats.per_step
+
+
 def test_split_is_by_episode_recorded_and_deterministic(built, store):
     sp = store.split
     ids = [e.id for e in store.episodes]

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -31,6 +31,9 @@ from dextacwam_ros.dataset.manifest import read_manifest
 from dextacwam_ros.dataset.shards import ShardReader
 from dextacwam_ros.dataset.stats import DatasetStats
 from dextacwam_ros.layout import Layout, load_layout
+
+if TYPE_CHECKING:
+    from dextacwam_ros.model.norm_stats import NormStats
 
 I64 = NDArray[np.int64]
 
@@ -140,12 +143,6 @@ class EpisodeView:
             raise IndexError(f"{self.id}: anchor {t} outside [0, {self.n_frames - 1}]")
         return action_chunk({k: self.array(k) for k in CHUNK_SOURCES}, int(t), self.store.layout)
 
-    def _normalise_chunk(self, actions: np.ndarray) -> NDArray[np.float32]:
-        st = self.store.stats
-        if self.store.action_norm == "per_step":
-            return st["action_step"].to_unit(np.asarray(actions).reshape(-1)).reshape(np.shape(actions))
-        return st.action.to_unit(actions)
-
     def window(
         self, t: int, n_memory: int | None = None, mode: str = "uniform", rng: np.random.Generator | None = None
     ) -> Window:
@@ -161,7 +158,7 @@ class EpisodeView:
             fut,
             fmask,
             ch,
-            self._normalise_chunk(ch.actions),
+            self.store.norm_stats.normalize_chunk(ch.actions),
             st.state.to_unit(ch.state),
             hp,
             st.hand_pose.zscore(hp),
@@ -179,6 +176,7 @@ class DatasetStore:
         self.stats = DatasetStats.from_json(self.manifest["stats"])
         self._episodes = [EpisodeView(self, i, e) for i, e in enumerate(self.manifest["episodes"])]
         self._by_id = {e.id: e for e in self._episodes}
+        self._norm_stats: tuple[str, NormStats] | None = None
 
     @property
     def window(self) -> WindowSpec:
@@ -192,6 +190,15 @@ class DatasetStore:
     def norm_arrays(self) -> dict[str, Any]:
         """The q01/q99 arrays of `dextacwam_ros.model.NormStats.from_arrays`, per step when action_norm says so."""
         return self.stats.norm_arrays(per_step=self.action_norm == "per_step")
+
+    @property
+    def norm_stats(self) -> NormStats:
+        """NormStats of `norm_arrays()` (kept while action_norm stays): what Window.actions_norm is made with."""
+        if self._norm_stats is None or self._norm_stats[0] != self.action_norm:
+            from dextacwam_ros.model.norm_stats import NormStats  # imports torch (the model package): on first use
+
+            self._norm_stats = (self.action_norm, NormStats.from_arrays(self.norm_arrays()))
+        return self._norm_stats[1]
 
     @property
     def split(self) -> dict[str, Any]:

@@ -51,7 +51,7 @@ class BagReplayNode(Node):
 
     def __init__(self) -> None:
         super().__init__("bag_replay")
-        self.p = p = declare_configs(self)[ReplayParams]
+        self.p = p = declare_configs(self, "bag_replay")[ReplayParams]
         cfg = p.config()
         lay = load_layout(p.layout_file or None)
         bag = p.bag

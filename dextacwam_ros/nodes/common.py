@@ -14,6 +14,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 import msg_adapters as ma
 from dextacwam_ros.core.params import build, fields_of
+from dextacwam_ros.core.stack_params import StackNodeParams
 from dextacwam_ros.core.timing import LatencyMonitor
 from dextacwam_ros.layout import Layout, load_layout
 
@@ -52,11 +53,16 @@ def declare_config(node: Node, cls: type[C], prefix: str = "") -> C:
     return build(cls, values, prefix)
 
 
-def declare_configs(node: Node) -> dict[type, Any]:
-    """Declare the node's dataclass-backed parameters (node_configs.NODE_CONFIGS[node name]): {class: config}."""
+def declare_configs(node: Node, key: str, done: dict[type, Any] | None = None) -> dict[type, Any]:
+    """Declare the node's parameters, node_configs.NODE_CONFIGS[key] (key: the name the node gives itself in
+    code, which a launch file may change), less the classes in `done` (declared already): {class: config}."""
     from dextacwam_ros.node_configs import NODE_CONFIGS
 
-    return {cls: declare_config(node, cls, prefix) for cls, prefix in NODE_CONFIGS[node.get_name()]}
+    out = dict(done or {})
+    for cls, prefix in NODE_CONFIGS[key]:
+        if cls not in out:
+            out[cls] = declare_config(node, cls, prefix)
+    return out
 
 
 class SharedLatency:
@@ -88,16 +94,17 @@ class StackNode(Node):
 
     def __init__(self, name: str, diag_period_s: float = 0.5) -> None:
         super().__init__(name)
-        # The spin thread shares the GIL with model / worker threads: hand it over every 1 ms instead
-        # of 5 ms, or a busy worker delays message callbacks enough for keep-last queues to overflow.
-        sys.setswitchinterval(float(self.declare("gil_switch_interval_s", 0.001, "Python GIL switch interval, s")))
-        layout_file = self.declare("layout_file", "", "layout YAML (empty: the package's params/layout.yaml)")
-        self.layout: Layout = load_layout(layout_file or None)
-        window = self.declare("latency_window", 300, "samples per sliding latency window")
-        self.latency = SharedLatency(window)
+        self.config_key = name  # its NODE_CONFIGS entry, whatever a launch file renames the node to
+        from dextacwam_ros.node_configs import COMMON
+
+        self._configs = {cls: declare_config(self, cls, prefix) for cls, prefix in COMMON}
+        common: StackNodeParams = self._configs[StackNodeParams]
+        sys.setswitchinterval(common.gil_switch_interval_s)
+        self.layout: Layout = load_layout(common.layout_file or None)
+        self.latency = SharedLatency(common.latency_window)
         self._health_lock = threading.Lock()
         self._health: dict[str, tuple[int, str, dict[str, Any], float, bool]] = {}
-        self.health_hold_s = float(self.declare("health_hold_s", 2.0, "a WARN/ERROR/STALE stays on /diagnostics at least this long"))
+        self.health_hold_s = common.health_hold_s
         lay = self.layout
         self.pub_latency = self.create_publisher(DiagnosticArray, lay.topic("latency"), DIAG_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, lay.topic("diagnostics"), DIAG_QOS)
@@ -125,18 +132,11 @@ class StackNode(Node):
         return super().create_timer(period_s, self._guard(callback, f"timer {getattr(callback, '__name__', '')}"), **kw)
 
     # -- parameters ---------------------------------------------------------------------------
-    def declare(self, name: str, default: Any, description: str) -> Any:
-        """Declare a ROS parameter with a description and return its value."""
-        self.declare_parameter(name, default, ParameterDescriptor(description=description))
-        return self.get_parameter(name).value
-
+    # Every parameter comes from node_configs.NODE_CONFIGS (test_stack_table checks no node declares one by hand).
     def declare_configs(self) -> dict[type, Any]:
-        """Declare this node's dataclass-backed parameters (node_configs.NODE_CONFIGS): {class: config}."""
-        return declare_configs(self)
-
-    def declare_config(self, cls: type[C], prefix: str = "") -> C:
-        """Declare the fields of one config dataclass as parameters and build it (module declare_config)."""
-        return declare_config(self, cls, prefix)
+        """Declare the rest of this node's parameters (NODE_CONFIGS[config_key]): {class: config}, COMMON's too."""
+        self._configs = declare_configs(self, self.config_key, self._configs)
+        return self._configs
 
     def now_ns(self) -> int:
         return int(self.get_clock().now().nanoseconds)

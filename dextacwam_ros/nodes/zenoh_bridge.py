@@ -43,7 +43,7 @@ def ros_qos(route: Route) -> QoSProfile:
 class ZenohBridge(StackNode):
     def __init__(self) -> None:
         super().__init__("zenoh_bridge")
-        self.p = p = self.declare_config(BridgeParams)
+        self.p = p = self.declare_configs()[BridgeParams]
         self.table = RouteTable(build_routes(p.routes, self.layout, p.image_codec), p.side, p.peer, p.namespace)
         self.session = zenoh.open(zenoh_config(p, resolve_package_file))
         ns = p.namespace
