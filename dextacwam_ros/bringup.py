@@ -88,8 +88,11 @@ class Bringup:
         self.children.append(child)
         return child
 
-    def sample_resources(self) -> None:
-        """Track each child's peak RSS and CPU time (psutil), for the report."""
+    def sample_resources(self, private: bool = False) -> None:
+        """Track each child's peak RSS and CPU time (psutil), for the report. private=True also reads
+        its USS and PSS (smaps: ~10 ms per process, so only at the end of a run). RSS counts the
+        shared libraries (torch, diffusers) in every process that maps them; USS is the memory only
+        that process holds, PSS its share of all it maps."""
         import psutil
 
         for c in self.children:
@@ -97,16 +100,21 @@ class Bringup:
                 p = psutil.Process(c.proc.pid)
                 rss = p.memory_info().rss
                 cpu = p.cpu_times()
+                full = p.memory_full_info() if private else None
             except (psutil.NoSuchProcess, psutil.AccessDenied):
                 continue
             r = self.resources.setdefault(c.name, {"rss_peak_mb": 0.0, "cpu_s": 0.0, "wall_s": 0.0})
             r["rss_peak_mb"] = max(r["rss_peak_mb"], rss / 2**20)
             r["cpu_s"] = cpu.user + cpu.system
             r["wall_s"] = time.monotonic() - c.started_s
+            if full is not None:
+                r["uss_end_mb"], r["pss_end_mb"] = full.uss / 2**20, full.pss / 2**20
 
     def resource_report(self) -> dict[str, dict[str, float]]:
         return {n: {"cpu_pct": round(100 * r["cpu_s"] / max(r["wall_s"], 1e-9), 1), "rss_peak_mb": round(r["rss_peak_mb"], 1),
-                    "cpu_s": round(r["cpu_s"], 2)} for n, r in self.resources.items()}
+                    "cpu_s": round(r["cpu_s"], 2),
+                    **{k: round(r[k], 1) for k in ("uss_end_mb", "pss_end_mb") if k in r}}
+                for n, r in self.resources.items()}
 
     def dead(self) -> list[Child]:
         return [c for c in self.children if c.proc.poll() is not None]
@@ -345,7 +353,7 @@ def run(a: argparse.Namespace) -> int:
     finally:
         if got:
             print(f"[bringup] signal {got[0]}: stopping the stack", flush=True)
-        b.sample_resources()
+        b.sample_resources(private=True)
         t_stop = time.monotonic()
         codes = b.stop(grace_s=5.0)
         watcher.close()

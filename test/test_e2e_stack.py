@@ -90,3 +90,16 @@ def test_bringup_stops_every_process_cleanly(demo_run):
     _, _, out, _ = demo_run
     assert "unclean exits" not in out, out
     assert "terminate called" not in out
+
+
+def test_every_process_reports_cpu_peak_rss_and_private_memory(demo_run):
+    """RSS counts shared libraries in every process; USS (private) and PSS (share) come with it, and
+    for a process both lie between 0 and its peak RSS."""
+    rep, _, _, _ = demo_run
+    procs = rep["processes"]
+    for node in ("camera_node", "tactile_node", "compressor_node", "inference_node", "executor_node", "bag_replay"):
+        assert node in procs, sorted(procs)
+    for name, r in procs.items():
+        assert r["cpu_s"] > 0 and r["rss_peak_mb"] > 0, (name, r)
+        if name != "bag_replay":  # the replay has exited before the final sample; the nodes have not
+            assert 0 < r["uss_end_mb"] <= r["pss_end_mb"] <= r["rss_peak_mb"] + 1, (name, r)
