@@ -24,6 +24,7 @@ from dextacwam_ros.policy.gate import GateParams
 from dextacwam_ros.policy.loading import ModelSource
 from dextacwam_ros.policy.observation import ObservationParams
 from dextacwam_ros.replay.config import ReplayParams
+from dextacwam_ros.sim.config import SimParams
 
 # What every StackNode (nodes/common.py) declares first, before the configs of its own. bag_replay is a
 # plain rclpy node: its layout_file is ReplayParams'.
@@ -40,6 +41,7 @@ NODE_CONFIGS: dict[str, tuple[tuple[type, str], ...]] = {
     "monitor_node": (*COMMON, (MonitorParams, ""),),
     "zenoh_bridge": (*COMMON, (BridgeParams, ""),),
     "bag_replay": ((ReplayParams, ""),),
+    "sim_node": (*COMMON, (SimParams, ""),),
 }
 
 

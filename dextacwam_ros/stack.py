@@ -71,6 +71,9 @@ NODES: tuple[NodeSpec, ...] = (
     # the GPU side's input and the robot side's chunks: real-time as ingestion, below the model
     NodeSpec("zenoh_bridge", "dextacwam_ros.nodes.zenoh_bridge", "ROS 2 topics <-> Zenoh (split deployment: robot PC / GPU server)",
              core=False, process_priority=5, params="zenoh_bridge.yaml"),
+    # the MuJoCo robot (docs/sim.md): stands in for the robot like bag_replay, but reacts to the commands
+    NodeSpec("sim_node", "dextacwam_ros.nodes.sim_node", "MuJoCo robot on the robot's topics, driven by the executor's commands",
+             core=False),
 )
 
 # The split deployment (`dextacwam-stack --split robot|gpu`): the processes of each side, in start order.

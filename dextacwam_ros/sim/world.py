@@ -11,6 +11,7 @@ wrenches, and gives /joint_states values: the arm joints from the recorder's clo
 from __future__ import annotations
 
 import os
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -26,6 +27,10 @@ from dextacwam_ros.recorder.render_tactile import TactileRenderer  # noqa: E402
 from dextacwam_ros.recorder.scenario import CUBE_HALF_M, R_TOP_DOWN, Contact, draw_params  # noqa: E402
 from dextacwam_ros.sim.config import SimParams  # noqa: E402
 from dextacwam_ros.sim.scene import HOME, build_mjcf, scene_names  # noqa: E402
+
+# MuJoCo's warning texts come here instead of a MUJOCO_LOG.TXT in the working directory (process-wide)
+WARNINGS: deque[str] = deque(maxlen=20)
+mujoco.set_mju_user_warning(lambda text: WARNINGS.append(str(text)))
 
 # MuJoCo warnings that mean the physics diverged (the episode is reset)
 _BLOWUP_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
@@ -72,9 +77,9 @@ class SimRobot:
         self.xml = build_mjcf(lay, physics_dt_s=p.physics_dt_s, taxels=(int(p.taxels[0]), int(p.taxels[1])), camera_hw=self.hw)
         self.model = m = mujoco.MjModel.from_xml_string(self.xml)
         self.data = mujoco.MjData(m)
-        self.n_sub = max(1, int(round(lay.period_s / m.opt.timestep)))
-        self.frame_ns = int(round(self.n_sub * m.opt.timestep * 1e9))
-        self._renderer = mujoco.Renderer(m, self.hw[0], self.hw[1]) if self.cameras else None
+        self.frame_ns = lay.period_ns
+        self.n_sub = max(1, int(round(lay.period_s / m.opt.timestep)))  # physics steps per frame (on average)
+        self._renderer: mujoco.Renderer | None = None  # made by the first observe(): its GL context is that thread's
         ids = lambda kind, n: mujoco.mj_name2id(m, kind, n)  # noqa: E731
         self._palm = {h: ids(mujoco.mjtObj.mjOBJ_BODY, self.names.palm[h]) for h in lay.hands}
         self._mocap = {h: int(m.body_mocapid[ids(mujoco.mjtObj.mjOBJ_BODY, self.names.mocap[h])]) for h in lay.hands}
@@ -191,7 +196,10 @@ class SimRobot:
     def step(self) -> bool:
         """Advance one control frame. Returns False when the physics blew up (the episode was reset, counted)."""
         m, d = self.model, self.data
-        dt_frame = self.n_sub * m.opt.timestep
+        # physics steps of this frame: the simulated time stays on the frame grid (33, 33, 34 ms, ... at 30 Hz)
+        per = self.lay.period_s / m.opt.timestep
+        n = max(1, int(round((self.frame + 1) * per)) - int(round(self.frame * per)))
+        dt_frame = n * m.opt.timestep
         for h in self.lay.hands:
             mid = self._mocap[h]
             T_now = se3.make_pose(se3.quat_to_matrix(_xyzw(d.mocap_quat[mid])), d.mocap_pos[mid].copy())
@@ -199,7 +207,7 @@ class SimRobot:
                                          self.p.max_ee_angular_speed_rps * dt_frame)
             d.mocap_pos[mid] = T_next[:3, 3]
             d.mocap_quat[mid] = _wxyz(T_next[:3, :3])
-        mujoco.mj_step(m, d, nstep=self.n_sub)
+        mujoco.mj_step(m, d, nstep=n)
         warn = [int(d.warning[w].number) for w in _BLOWUP_WARNINGS]
         if warn != self._warn0 or not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
             self.counters["blowup_resets"] += 1
@@ -275,7 +283,9 @@ class SimRobot:
         d, lay = self.data, self.lay
         ee = {h: self.ee_pose(h) for h in lay.hands}
         cams: dict[str, np.ndarray] = {}
-        if images and self._renderer is not None:
+        if images and self.cameras:
+            if self._renderer is None:
+                self._renderer = mujoco.Renderer(self.model, self.hw[0], self.hw[1])
             for v in self.cameras:
                 self._renderer.update_scene(d, camera=v)
                 cams[v] = self._renderer.render().copy()
@@ -293,6 +303,7 @@ class SimRobot:
                            self.cube_pose(), depth)
 
     def close(self) -> None:
+        """Free the renderer (from the thread that observed)."""
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None

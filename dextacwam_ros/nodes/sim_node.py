@@ -1,0 +1,155 @@
+"""sim_node: the MuJoCo robot (dextacwam_ros.sim) on the robot's topics, obeying the executor's commands.
+
+    ros2 run dextacwam_ros sim_node --ros-args -p seed:=3 -p real_time_factor:=1.0
+
+Publishes what a replayed recording publishes to the stack (the cameras, the 10 fingertip images,
+/joint_states, /{hand}_arm/ee_pose) and /clock; takes /{hand}_arm/ee_target and /hands/joint_command.
+Header stamps are the node's clock at the episode start plus the simulated time; /clock carries the
+same time. Refused commands, blow-up resets and the achieved real-time factor are on /dextacwam/latency.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any
+
+import numpy as np
+from geometry_msgs.msg import PoseStamped
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Image, JointState
+
+import msg_adapters as ma
+from dextacwam_ros.nodes.common import COMMAND_QOS, FINGER_QOS, SENSOR_QOS, STATE_QOS, StackNode
+from dextacwam_ros.nodes.runner import run_node
+from dextacwam_ros.sim.config import SimParams
+from dextacwam_ros.sim.world import WARNINGS, SimRobot
+
+
+class SimNode(StackNode):
+    def __init__(self) -> None:
+        super().__init__("sim_node")
+        lay = self.layout
+        self.p = p = self.declare_configs()[SimParams]
+        self.sim = SimRobot(p, lay)
+        self._lock = threading.Lock()  # commands (spin thread) vs stepping (sim thread)
+        self.pub_cam = {v: self.create_publisher(Image, lay.topic("camera_raw", view=v), SENSOR_QOS) for v in self.sim.cameras}
+        self.pub_tac = {k: self.create_publisher(Image, t, FINGER_QOS) for k, t in lay.tactile_topics().items()}
+        self.pub_joints = self.create_publisher(JointState, lay.topic("joint_states"), STATE_QOS)
+        self.pub_ee = {h: self.create_publisher(PoseStamped, lay.topic("ee_pose", hand=h), STATE_QOS) for h in lay.hands}
+        self.pub_clock = (self.create_publisher(Clock, "/clock", QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+                          if p.publish_clock else None)
+        for h in lay.hands:
+            self.create_subscription(PoseStamped, lay.topic("ee_target", hand=h), lambda m, h=h: self._on_target(h, m), COMMAND_QOS)
+        self.create_subscription(JointState, lay.topic("hand_joint_command"), self._on_hand, COMMAND_QOS)
+        self.frames = 0  # frames published since the start (stamps keep going forward across episode resets)
+        self.t0_ns = self.now_ns()
+        self.rtf_achieved = 0.0
+        self.late_frames = 0
+        self._stop = threading.Event()
+        self.error: BaseException | None = None
+        self.set_health("physics", ma.OK, f"episode seed {self.sim.seed}")
+        self._thread = threading.Thread(target=self._run, name="sim", daemon=False)
+        self._thread.start()
+        self.get_logger().info(
+            f"simulating {lay.n_fingers_total} fingertips, cameras {list(self.sim.cameras)} at {lay.rate_hz:g} Hz, "
+            f"physics step {self.sim.model.opt.timestep * 1e3:g} ms, seed {p.seed}, "
+            f"real-time factor {p.real_time_factor:g}")
+
+    # -- commands ---------------------------------------------------------------------------------
+    def _refused(self, what: str, why: str) -> None:
+        self.latency.count(f"refused.{what}")
+        self.set_health("commands", ma.WARN, f"refused {what}: {why}", sticky=True)
+
+    def _on_target(self, hand: str, msg: PoseStamped) -> None:
+        try:
+            T = ma.pose_to_matrix(msg, self.layout.topic("ee_target", hand=hand))
+        except ma.MsgAdapterError as exc:  # non-finite position or a bad quaternion: never reaches the sim
+            with self._lock:
+                self.sim.counters["refused_nonfinite"] += 1
+            self._refused(f"{hand}_ee_target", str(exc))
+            return
+        with self._lock:
+            ok = self.sim.set_ee_target(hand, T)
+        if not ok:
+            self._refused(f"{hand}_ee_target", f"position {T[:3, 3].round(3).tolist()} outside the workspace or not a pose")
+
+    def _on_hand(self, msg: JointState) -> None:
+        names = [str(n) for n in msg.name]
+        with self._lock:
+            ok = self.sim.set_hand_targets(names, np.asarray(msg.position, dtype=np.float64))
+        if not ok:
+            self._refused("hand_command", "non-finite values, unknown joint names or a length mismatch")
+
+    # -- the simulation thread ----------------------------------------------------------------------
+    def _run(self) -> None:
+        try:
+            self._loop()
+        except Exception as exc:  # noqa: BLE001 - reported, then the node ends (exit status 1)
+            self.error = exc
+            self.get_logger().error(f"simulation failed: {type(exc).__name__}: {exc}")
+            self.finished = True
+        finally:
+            self.sim.close()  # the renderer's GL context belongs to this thread
+
+    def _loop(self) -> None:
+        period_wall = self.sim.frame_ns / 1e9 / self.p.real_time_factor
+        start = time.monotonic()
+        while not self._stop.is_set():
+            with self._lock:
+                resets = self.sim.counters["blowup_resets"]
+                if not self.sim.step():
+                    why = WARNINGS[-1] if WARNINGS else "non-finite state"
+                    self.set_health("physics", ma.WARN, f"blow-up, episode reset ({resets + 1} so far): {why}", sticky=True)
+            obs = self.sim.observe()  # reads the state only; commands meanwhile change targets, not the state
+            self.frames += 1
+            self._publish(obs, self.t0_ns + self.frames * self.sim.frame_ns)
+            elapsed = time.monotonic() - start
+            self.rtf_achieved = self.frames * self.sim.frame_ns / 1e9 / max(elapsed, 1e-9)
+            delay = start + self.frames * period_wall - time.monotonic()
+            if delay < 0:
+                self.late_frames += 1
+            elif self._stop.wait(delay):
+                break
+
+    def _publish(self, obs: Any, t_ns: int) -> None:
+        lay = self.layout
+        for v, img in obs.cameras.items():
+            self.pub_cam[v].publish(ma.array_to_image(img, "rgb8", t_ns, f"{v}_camera_optical_frame"))
+        for (h, f), img in obs.tactile.items():
+            self.pub_tac[(h, f)].publish(ma.array_to_image(img, "mono8", t_ns, f"{h}_{f}_tactile"))
+        self.pub_joints.publish(ma.vector_to_joint_state(obs.joint_names, obs.position, t_ns, obs.velocity, obs.effort))
+        for h, T in obs.ee.items():
+            self.pub_ee[h].publish(ma.matrix_to_pose_stamped(T, t_ns, lay.base_frame))
+        if self.pub_clock is not None:
+            self.pub_clock.publish(Clock(clock=ma.ns_to_time(t_ns)))
+
+    def extra_latency_values(self) -> dict[str, Any]:
+        with self._lock:
+            counters = dict(self.sim.counters)
+        return {"frames": self.frames, "late_frames": self.late_frames, "real_time_factor": round(self.rtf_achieved, 3),
+                "episode": self.sim.episode, **counters}
+
+    def on_shutdown(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+        self.get_logger().info(f"stopped after {self.frames} frames, real-time factor {self.rtf_achieved:.2f}, "
+                               f"late frames {self.late_frames}, counters {self.sim.counters}")
+
+
+def main(args: list[str] | None = None) -> int:
+    holder: list[SimNode] = []
+
+    def factory() -> SimNode:
+        holder.append(SimNode())
+        return holder[0]
+
+    rc = run_node(factory, args)
+    return 1 if holder and holder[0].error is not None else rc
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(main())
