@@ -51,7 +51,7 @@ inference_node:
 
 executor_node:
   ros__parameters:
-    blend_steps: 5
+    blend_steps: 20               # 0.67 s: consecutive chunks of the CPU model disagree by up to ~0.3 m (docs/executor.md §5)
     max_chunk_age_s: 1.5          # tiny model on a 2-core CPU: obs->chunk is ~0.6-1.2 s; lower it on a GPU host
     max_trans_m_per_tick: 0.02
     max_rot_rad_per_tick: 0.1

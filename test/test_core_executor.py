@@ -169,6 +169,36 @@ def test_blend_interpolates_from_the_old_chunk_to_the_new_one() -> None:
     assert all(b > a for a, b in zip(xs, xs[1:], strict=False))
 
 
+def test_blend_decays_the_switch_offset_and_never_waits_for_an_exhausted_old_chunk() -> None:
+    """The blend carries the offset between the old motion and the new chunk at the switch and decays it to
+    zero: the new chunk's motion is followed from the first blended tick, even when the old chunk has run out
+    (here: 3 steps left at the switch, a 20-tick blend)."""
+    p = ExecutorParams(blend_steps=20, **LOOSE)
+    ex = ChunkExecutor(LAY, p)
+    old = moving_chunk(0, 1)
+    ex.offer(old, identity_anchors(), 0)
+    for k in range(0, L - 3):
+        ex.tick(k * P)
+    t_new = (L - 10) * P
+    new = moving_chunk(t_new, 2, offset_m=0.05, q0=0.8)
+    ex.offer(new, identity_anchors(), (L - 3) * P - 1)
+    k0 = L - 3
+    x0_old, x0_new = old.rel_T[k0, 0, 0, 3], new.rel_T[k0 - (L - 10), 0, 0, 3]
+    q0_old, q0_new = old.hand_targets[k0, 0], new.hand_targets[k0 - (L - 10), 0]
+    xs = []
+    for k in range(k0, k0 + 25):
+        c = ex.tick(k * P)
+        kn = k - (L - 10)
+        f = 1.0 - c.blend_alpha
+        assert c.chunk_id == 2
+        assert c.T_left[0, 3] == pytest.approx(new.rel_T[kn, 0, 0, 3] + f * (x0_old - x0_new), abs=1e-12)
+        assert c.hand_q[0] == pytest.approx(new.hand_targets[kn, 0] + f * (q0_old - q0_new), abs=1e-12)
+        xs.append(c.T_left[0, 3])
+    assert c.blend_alpha == 1.0 and c.status is ExecStatus.PLAYING
+    # the old chunk ended 3 ticks in; the command keeps moving forward all the same
+    assert all(b > a for a, b in zip(xs, xs[1:], strict=False))
+
+
 def _bad_chunks(t0: int) -> dict[str, tuple[Chunk, int]]:
     """reason -> (chunk, offer time)."""
     out: dict[str, tuple[Chunk, int]] = {}

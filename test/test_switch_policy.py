@@ -119,6 +119,29 @@ def test_prefix_guide_targets_the_leftover_and_says_why_not() -> None:
     assert g.counters["guided"] == 2
 
 
+def test_prefix_guide_clips_the_target_to_the_policy_output_range() -> None:
+    """A dimension at the stats' spread floor turns a small re-anchoring change into a huge normalised value;
+    with target_clip the target stays within what the policy can output, and the rest is untouched."""
+    scale = np.full(LAY.action.width, 10.0)
+    scale[LAY.action.slice("force")] = 1e-3  # a near-constant dimension: tiny spread, huge normalised values
+    norm = lambda a: a / scale  # noqa: E731 - a one-line normaliser
+    T = np.stack([np.eye(4)] * 2)
+    rng = np.random.default_rng(1)
+    prev = rng.normal(scale=0.05, size=(L, LAY.action.width))
+    for h in LAY.hands:
+        sl = LAY.action.slice(f"{h}_rel_pose")
+        prev[:, sl] = np.concatenate([rng.normal(scale=0.05, size=(L, 3)), np.tile([1, 0, 0, 0, 1, 0], (L, 1))], axis=1)
+    free, clipped = PrefixGuide(LAY, RTCParams(), norm), PrefixGuide(LAY, RTCParams(), norm, target_clip=1.5)
+    for g in (free, clipped):
+        g.remember(prev, 0, T)
+    y_free, y_clip = free.guidance(26 * P, T, 0.62).target, clipped.guidance(26 * P, T, 0.62).target
+    f = LAY.action.slice("force")
+    assert np.abs(y_free[:, f]).max() > 10  # the unclipped target would ask for tens of normalised units
+    assert np.abs(y_clip).max() <= 1.5 + 1e-6
+    inside = np.abs(y_free) <= 1.5
+    np.testing.assert_array_equal(y_clip[inside], y_free[inside])
+
+
 # ---------------------------------------------------------------- latency-aware start rule (no wall clock)
 
 

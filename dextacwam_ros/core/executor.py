@@ -2,8 +2,9 @@
 
 The switch policy (core.rtc.SwitchPolicy) decides how a chunk switch is played: `blend` blends over
 `blend_steps` ticks; `naive` switches at the matched step; `rtc` switches at the matched step when the
-previous chunk was playing (the new chunk was guided towards it) and blends only from a frozen command
-(the first chunk, after a hold, during another blend), where there was no guidance target.
+previous chunk was playing (the new chunk was guided towards it) and blends otherwise (from a frozen
+command: the first chunk, after a hold; or from a blend under way), where there was no guidance target.
+A switch during a blend nests: the blend under way goes on underneath the new one.
 
 Pass the *scheduled* tick time as now_ns (PeriodicSchedule.current_tick_ns()): the step played is
 k = round((now - t0) / period), computed in integers, so consecutive ticks advance k by exactly one
@@ -47,7 +48,8 @@ class ExecStatus(StrEnum):
 class ExecutorParams:
     """Executor parameters (executor_node ROS parameters: name = field name; core.params)."""
 
-    blend_steps: int = param(5, "ticks over which a chunk switch is blended (SE(3) lerp+slerp, joints lerp; 0: no blend)")
+    blend_steps: int = param(20, "ticks over which the offset at a chunk switch decays to zero (translation, rotation, "
+                                 "joints; 0: no blend)")
     max_chunk_age_s: float = param(1.5, "refuse a chunk whose observation is older than this on arrival (the tiny model on 2 CPU cores: "
                                         "obs->chunk is ~0.6-1.2 s; lower it on a GPU host)")
     max_future_s: float = param(0.2, "refuse a chunk stamped this far in the future (clock mismatch)")
@@ -176,9 +178,23 @@ class _Playing:
 
 @dataclass
 class _Blend:
-    source: _Playing | _Out  # a chunk still being played, or a frozen command
+    """The offset between where the command was going and the new chunk at the switch, decayed to zero
+    over n ticks: per hand a world-frame translation dt [n_hands, 3] and rotation vector w [n_hands, 3]
+    (R_src = exp(w)·R_new), and the hand joints' dq."""
+
+    dt: Array
+    w: Array
+    dq: Array
     n: int
     i: int = 0
+
+    def apply(self, new: _Out, alpha: float) -> _Out:
+        f = 1.0 - alpha
+        T = new.T.copy()
+        for h in range(T.shape[0]):
+            T[h, :3, :3] = se3.so3_exp(f * self.w[h]) @ new.T[h, :3, :3]
+            T[h, :3, 3] = new.T[h, :3, 3] + f * self.dt[h]
+        return _Out(T, new.q + f * self.dq)
 
 
 _MAX_QUEUED = 4
@@ -323,12 +339,8 @@ class ChunkExecutor:
             c["chunk_switches"] += 1
             skipped = max(0, k)
             c["skipped_steps_latency"] += skipped
-            src: _Playing | _Out | None
-            if self._playing is not None and self._blend is None:
-                src = self._playing
-            else:
-                src = self._last_out.copy() if self._last_out is not None else self._measured_out()
-            self._blend = _Blend(src, self.params.blend_steps) if self._blends_from(src) else None
+            src, kind = self._switch_source(now_ns)
+            self._blend = self._offset_blend(src, chosen.at(k)) if self._blends_from(kind) else None
             c["blends" if self._blend is not None else "switches_unblended"] += 1
             self._playing = chosen
         else:
@@ -348,11 +360,7 @@ class ChunkExecutor:
             b = self._blend
             b.i += 1
             alpha = min(1.0, b.i / b.n)
-            base = b.source.at(b.source.step(now_ns, self.period_ns)) if isinstance(b.source, _Playing) else b.source
-            want = _Out(
-                np.stack([se3.interpolate(base.T[h], want.T[h], alpha) for h in range(len(self.hands))]),
-                (1.0 - alpha) * base.q + alpha * want.q,
-            )
+            want = b.apply(want, alpha)
             if b.i >= b.n:
                 self._blend = None
             else:
@@ -363,12 +371,32 @@ class ChunkExecutor:
         self._ever_played = True
         return self._command(now_ns, status, out, chosen.chunk.chunk_id, k, skipped, clamped, alpha)
 
-    def _blends_from(self, src: _Playing | _Out | None) -> bool:
-        """Whether a switch from src (the playing chunk, a frozen command, or nothing) is blended."""
-        if src is None or self.params.blend_steps <= 0 or self.switch_policy is SwitchPolicy.NAIVE:
+    def _switch_source(self, now_ns: int) -> tuple[_Out | None, str]:
+        """Where the command was going at a switch: ("playing") the old chunk's step for now, ("blend") the
+        blend under way advanced to now, or ("frozen") the last command / the measured pose."""
+        if self._playing is not None:
+            old = self._playing.at(self._playing.step(now_ns, self.period_ns))
+            if self._blend is None:
+                return old, "playing"
+            b = self._blend
+            return b.apply(old, min(1.0, (b.i + 1) / b.n)), "blend"
+        return (self._last_out.copy() if self._last_out is not None else self._measured_out()), "frozen"
+
+    def _offset_blend(self, src: _Out | None, new: _Out) -> _Blend | None:
+        if src is None:
+            return None
+        n_h = new.T.shape[0]
+        dt = np.stack([src.T[h, :3, 3] - new.T[h, :3, 3] for h in range(n_h)])
+        w = np.stack([se3.so3_log(src.T[h, :3, :3] @ new.T[h, :3, :3].T) for h in range(n_h)])
+        return _Blend(dt, w, src.q - new.q, self.params.blend_steps)
+
+    def _blends_from(self, kind: str) -> bool:
+        """Whether a switch from a source of this kind (_switch_source) is blended."""
+        if self.params.blend_steps <= 0 or self.switch_policy is SwitchPolicy.NAIVE:
             return False
-        # rtc: the new chunk was guided towards the chunk that was playing; a frozen source had no guidance
-        return self.switch_policy is SwitchPolicy.BLEND or not isinstance(src, _Playing)
+        # rtc: the new chunk was guided towards the chunk that was playing; a blend or a frozen source was not
+        # what the guidance targeted
+        return self.switch_policy is SwitchPolicy.BLEND or kind != "playing"
 
     def _clamp(self, want: _Out) -> tuple[_Out, bool]:
         prev = self._last_out if self._last_out is not None else (self._measured_out() if not self._ever_played else None)

@@ -259,11 +259,17 @@ def rtc_target(
     T_new: Array,
     layout: Layout,
     normalize: Callable[[Array], Array],
+    clip: float = 0.0,
 ) -> Array:
     """Guidance target Y [H, A] (float32, normalised action space) for a new chunk starting s steps after the
     previous one: rows 0 … H−s−1 are the previous chunk's rows s … H−1, re-anchored and normalised as rows of
     an [H, A] chunk (`normalize`, e.g. NormStats.normalize_chunk); rows H−s … H−1 are 0 (soft_mask gives them
-    weight 0)."""
+    weight 0).
+
+    clip > 0 bounds Y to ±clip, the range the policy clips its own outputs to. A dimension the training data
+    barely moved (the stats' spread floor, 1e-3: e.g. the rotation of an arm that keeps its orientation) maps
+    a re-anchoring change of 0.01 to 20 normalised units; unclipped, such a target pulls every dimension of
+    the chunk through the guidance's vector-Jacobian product towards a value the policy never outputs."""
     a = np.asarray(prev_actions_raw, dtype=np.float64)
     H = layout.chunk_len
     if a.ndim != 2 or a.shape[0] != H:
@@ -280,6 +286,8 @@ def rtc_target(
         if yn.shape != (H, a.shape[1]):
             raise InputError(f"normalize returned shape {yn.shape}; expected {(H, a.shape[1])}")
         y[: left.shape[0]] = yn[: left.shape[0]]
+    if clip > 0:
+        np.clip(y, -clip, clip, out=y)
     return y
 
 
@@ -306,12 +314,14 @@ class PrefixGuide:
 
     REASONS = ("guided", "no_previous", "restart", "no_leftover", "delay_clipped")
 
-    def __init__(self, layout: Layout, params: RTCParams, normalize: Callable[[Array], Array]) -> None:
+    def __init__(self, layout: Layout, params: RTCParams, normalize: Callable[[Array], Array],
+                 target_clip: float = 0.0) -> None:
         if params.chunk_len != layout.chunk_len:
             raise RTCParamError(f"RTCParams.chunk_len = {params.chunk_len}; the layout's chunk is {layout.chunk_len}")
         self.layout = layout
         self.params = params
         self.normalize = normalize
+        self.target_clip = float(target_clip)  # rtc_target's clip: the policy's action_clip
         self.period_ns = layout.period_ns
         self.counters: dict[str, int] = {k: 0 for k in self.REASONS}
         self.last_reason = ""
@@ -344,7 +354,7 @@ class PrefixGuide:
         d = self.params.delay(delay_s, P / 1e9, s)
         if d.clipped:
             self.counters["delay_clipped"] += 1
-        y = rtc_target(prev, s, T_prev, anchors, self.layout, self.normalize)[: H - s]
+        y = rtc_target(prev, s, T_prev, anchors, self.layout, self.normalize, self.target_clip)[: H - s]
         self.counters["guided"] += 1
         self.last_reason = "guided"
         return Guidance(y, soft_mask(H, s, d.steps, self.params.schedule), s, d)

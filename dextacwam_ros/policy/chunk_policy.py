@@ -99,7 +99,7 @@ class ChunkPolicy:
         self.task = load_task(params.task_embedding, params.task_id)
         self.source = f"{source}; normalisation stats from {stats_src}"
         self.memory = MemoryWindow(slots=self.cfg.memory_frames, commit_period_ns=layout.chunk_len * layout.period_ns)
-        self.guide = PrefixGuide(layout, self.rtc_params, self.stats.normalize_chunk)
+        self.guide = PrefixGuide(layout, self.rtc_params, self.stats.normalize_chunk, target_clip=self.p.action_clip)
         self.chunks = 0
 
     def warm_up(self, stop: Any = None) -> list[float]:
