@@ -35,6 +35,7 @@ ABDUCTION_RAD = (-0.4, 0.6)
 FLEXION_RAD = (-0.2, 1.7)
 HAND_KP = 2.0  # N m / rad
 CUBE_MASS_KG = 0.08
+TABLE_FRICTION = 0.5  # its contacts use it (priority): a cube pushed at mid-height slides instead of tipping
 PALM_MASS_KG = 0.4
 FINGER_Y_M = kin.PALM_THICK_M / 2 - FINGER_RADIUS_M + 0.004  # the finger pads stand 4 mm proud of the palm
 WRIST_CAM_FOV_SCALE = 0.5  # the recorder's wrist camera: f = 0.5 * width
@@ -163,7 +164,8 @@ def build_mjcf(lay: Layout, *, physics_dt_s: float = 0.001, taxels: tuple[int, i
   <light directional="true" pos="0.3 0 2" dir="-0.3 0 -1" diffuse="0.6 0.6 0.6" castshadow="false"/>
   <geom name="floor" type="plane" pos="0 0 -0.75" size="3 3 0.1" rgba="0.35 0.35 0.38 1"/>
   <geom name="{names.table}" type="box" pos="{TABLE_CENTER[0]} {TABLE_CENTER[1]} -0.02"
-        size="{TABLE_HALF[0]} {TABLE_HALF[1]} 0.02" rgba="{rgb(table_rgb)}"/>
+        size="{TABLE_HALF[0]} {TABLE_HALF[1]} 0.02" rgba="{rgb(table_rgb)}"
+        priority="1" friction="{TABLE_FRICTION} 0.005 0.0001"/>
   <camera name="{lay.cameras[0]}" pos="{_v(head[:3, 3])}" xyaxes="{_cam_xyaxes(head[:3, :3])}"
           fovy="{_fovy_deg(camera_hw, HEAD_CAM_FOV_SCALE):.6g}"/>
   <body name="{names.cube}" pos="{cube_xy[0]:.6g} {cube_xy[1]:.6g} {CUBE_HALF_M}" euler="0 0 {cube_yaw:.6g}">

@@ -1,0 +1,116 @@
+"""Tasks with success computed in the sim, and their scripted experts (ROS-free).
+
+`push`: push the cube `push_m` forward (+x) along the table with one hand's finger pads; success when
+the cube's centre is within `tolerance_m` of the goal (its start moved by push_m in x), still on the
+table and upright. The start is the seed's (the recorder's cube placement: position and yaw). The
+expert (PushExpert) drives the hand on the cube's side, fingers straight.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dextacwam_ros.core import se3
+from dextacwam_ros.recorder.scenario import CUBE_HALF_M, R_TOP_DOWN
+from dextacwam_ros.sim.scene import FINGER_RADIUS_M, FINGER_Y_M, LINKS_M
+from dextacwam_ros.sim.world import SimRobot
+
+# EE -> finger pads along the palm normal, and EE -> fingertips along the approach (fingers straight)
+PAD_OFFSET_M = FINGER_Y_M + FINGER_RADIUS_M
+TIP_REACH_M = sum(LINKS_M[3]) - 0.025
+
+
+@dataclass(frozen=True)
+class PushTask:
+    push_m: float = 0.08
+    tolerance_m: float = 0.02
+    max_tilt_rad: float = 0.35
+
+    def goal(self, cube_start: np.ndarray) -> np.ndarray:
+        return cube_start[:3, 3] + np.array([self.push_m, 0.0, 0.0])
+
+    def success(self, cube_start: np.ndarray, cube_now: np.ndarray) -> bool:
+        err = np.linalg.norm(cube_now[:2, 3] - self.goal(cube_start)[:2])
+        # upright whichever face is up: one of the cube's axes is near vertical
+        tilt = min(float(np.arccos(np.clip(abs(cube_now[2, i]), 0.0, 1.0))) for i in range(3))
+        on_table = abs(cube_now[2, 3] - CUBE_HALF_M) < 0.01
+        return bool(err <= self.tolerance_m and on_table and tilt <= self.max_tilt_rad)
+
+
+class PushExpert:
+    """Scripted expert: EE waypoints from the cube's start pose to behind it, then a push along the goal line with
+    feedback on the cube's pose (the sim's state, as a scripted demonstrator has it): forward at `speed_mps`
+    until the cube's centre reaches the goal's x (the target leads the palm by 2 cm at most); then back and up."""
+
+    def __init__(self, sim: SimRobot, task: PushTask, speed_mps: float = 0.08, stop_early_m: float = 0.002) -> None:
+        self.sim, self.task, self.speed, self.stop_early_m = sim, task, speed_mps, stop_early_m
+        self.cube_start = sim.cube_pose()
+        c = self.cube_start[:3, 3]
+        self.goal = task.goal(self.cube_start)
+        self.hand = sim.lay.hands[0] if c[1] >= 0 else sim.lay.hands[-1]
+        self.z_push = 0.006 + TIP_REACH_M  # fingertips 6 mm above the table
+        x0 = c[0] - CUBE_HALF_M * 1.45 - PAD_OFFSET_M - 0.02  # pads clear of the cube's back whatever its yaw
+        start = sim.ee_pose(self.hand)[:3, 3]
+        self.approach = [start, np.array([x0, c[1], 0.16]), np.array([x0, c[1], self.z_push])]
+        self.durations = [max(0.3, float(np.linalg.norm(b - a)) / 0.25) for a, b in zip(self.approach, self.approach[1:], strict=False)]
+        self.phase = "approach"
+        self.t_phase = 0.0
+        self.p = self.approach[-1].copy()
+        self.done = False
+
+    def _smooth(self, t_s: float) -> np.ndarray:
+        for (a, b), d in zip(zip(self.approach, self.approach[1:], strict=False), self.durations, strict=True):
+            if t_s <= d:
+                u = t_s / d
+                return a + (b - a) * (u * u * (3.0 - 2.0 * u))
+            t_s -= d
+        return self.approach[-1].copy()
+
+    def act(self, dt_s: float) -> np.ndarray:
+        """The EE target of the next frame (dt_s after the last call)."""
+        self.t_phase += dt_s
+        cube = self.sim.cube_pose()[:3, 3]
+        if self.phase == "approach":
+            p = self._smooth(self.t_phase)
+            if self.t_phase >= sum(self.durations):
+                self.phase, self.t_phase, self.p = "push", 0.0, p.copy()
+        elif self.phase == "push":
+            ee = self.sim.ee_pose(self.hand)[:3, 3]
+            self.p[0] = min(self.p[0] + self.speed * dt_s, ee[0] + 0.02)  # the target leads the palm by 2 cm at most
+            self.p[1] = self.goal[1]  # the hand stays on the goal line (the flat pads square the cube up)
+            p = self.p.copy()
+            if cube[0] >= self.goal[0] - self.stop_early_m or self.t_phase > 4.0 * self.task.push_m / self.speed:
+                self.phase, self.t_phase, self.p = "retreat", 0.0, ee.copy()
+        else:
+            u = min(1.0, self.t_phase / 0.8)
+            p = self.p + np.array([-0.05, 0.0, 0.12]) * (u * u * (3.0 - 2.0 * u))  # back off the cube, then up
+            self.done = u >= 1.0
+        return se3.make_pose(R_TOP_DOWN, p)
+
+
+def run_push(sim: SimRobot, task: PushTask | None = None, act: bool = True, max_s: float = 8.0) -> tuple[bool, dict]:
+    """One push episode from the sim's current (freshly reset) state; act=False leaves the robot idle."""
+    task = task or PushTask()
+    expert = PushExpert(sim, task)
+    names = [n for n in sim.names.hand_joints if n in sim.lay.joints[f"{expert.hand}_hand"]]
+    sim.set_hand_targets(names, np.zeros(len(names)))
+    n = int(np.ceil(max_s * sim.lay.rate_hz))
+    touched = 0
+    dt = sim.lay.period_s
+    for k in range(n):
+        if act:
+            sim.set_ee_target(expert.hand, expert.act(dt))
+            if expert.done:
+                break
+        if not sim.step():
+            return False, {"blowup": True}
+        if k % 3 == 0:
+            obs = sim.observe(images=False)
+            touched += any(obs.contacts[(expert.hand, f)].active for f in sim.lay.fingers)
+    cube = sim.cube_pose()
+    info = {"hand": expert.hand, "cube_start": expert.cube_start[:3, 3].round(4).tolist(),
+            "cube_end": cube[:3, 3].round(4).tolist(), "goal": task.goal(expert.cube_start).round(4).tolist(),
+            "frames": k + 1, "frames_touching": touched * 3}
+    return task.success(expert.cube_start, cube), info
