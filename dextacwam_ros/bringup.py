@@ -26,6 +26,7 @@ from pathlib import Path
 import yaml
 
 from dextacwam_ros import stack
+from dextacwam_ros.core.rtc import SwitchParams, SwitchPolicy
 from dextacwam_ros.layout import params_dir
 from dextacwam_ros.nodes.runner import PARENT_PID_ENV
 from dextacwam_ros.ros_env import configure_ros_env
@@ -157,14 +158,19 @@ class Bringup:
 
 
 def merge_overrides(params_file: Path, node: str, kvs: list[str]) -> dict:
-    """The params file's content with `name:=value` overrides set in the node's section."""
+    """The params file's content with `name:=value` overrides set in the node's section (and in the `/**`
+    section where the name is set there too: the result is this node's own copy, so either way only this
+    node sees the new value, whichever section rcl reads last)."""
     data = yaml.safe_load(params_file.read_text(encoding="utf-8")) or {}
     section = data.setdefault(node, {}).setdefault("ros__parameters", {})
+    common = (data.get("/**") or {}).get("ros__parameters") or {}
     for kv in kvs:
         name, sep, value = kv.partition(":=")
         if not sep or not name:
             raise ValueError(f"parameter override {kv!r} for {node}: expected name:=value")
         section[name] = yaml.safe_load(value) if value != "" else ""
+        if name in common:
+            common[name] = section[name]
     return data
 
 
@@ -248,6 +254,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--checkpoint", default="", help="model checkpoint (safetensors); default: the shipped model "
                     "(params/stack.yaml); 'none': the seeded, untrained model from the config")
     ap.add_argument("--model-config", default="", help="model config name or YAML (default from the params file)")
+    ap.add_argument("--switch-policy", choices=[p.value for p in SwitchPolicy], default=None,
+                    help="chunk switches: naive, blend or rtc, for the inference node and the executor together "
+                    "(default: the params file's switch_policy)")
     ap.add_argument("--synchronous", action="store_true",
                     help="baseline: infer, then play the whole chunk (the authors' client), for comparison")
     ap.add_argument("--ready-timeout", type=float, default=180.0, help="seconds to wait for the inference node")
@@ -266,7 +275,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return ap.parse_args(argv)
 
 
-def run(a: argparse.Namespace) -> int:
+def node_overrides(a: argparse.Namespace) -> dict[str, list[str]]:
+    """Per-node `name:=value` overrides from the command line (-p and the flags that stand for parameters)."""
     overrides: dict[str, list[str]] = {}
     for item in a.param:
         node_name, _, kv = item.partition(":")
@@ -277,6 +287,12 @@ def run(a: argparse.Namespace) -> int:
     if a.model_config:
         overrides.setdefault("inference_node", []).append(f"model_config:={a.model_config}")
         overrides.setdefault("compressor_node", []).append(f"model_config:={a.model_config}")
+    if a.switch_policy:
+        from dextacwam_ros.node_configs import NODE_CONFIGS
+
+        for node, configs in NODE_CONFIGS.items():  # every node that reads the one stack-wide key
+            if any(cls is SwitchParams for cls, _ in configs):
+                overrides.setdefault(node, []).append(f"switch_policy:={a.switch_policy}")
     if a.synchronous:
         overrides.setdefault("inference_node", []).append("mode:=synchronous")
         overrides.setdefault("executor_node", []).append("latency_matching:=false")
@@ -295,6 +311,11 @@ def run(a: argparse.Namespace) -> int:
         bridge += [f"zenoh_connect:={a.zenoh_connect}"] if a.zenoh_connect else []
         bridge += [f"zenoh_listen:={a.zenoh_listen}"] if a.zenoh_listen else []
         bridge += ["image_codec:=compressed"] if a.compress_images else []
+    return overrides
+
+
+def run(a: argparse.Namespace) -> int:
+    overrides = node_overrides(a)
     b = Bringup(a.params, a.log_dir, overrides, domain_id=a.domain_id)
     stop = StopFlag()  # set from the signal handlers: no lock may be taken there
 

@@ -418,5 +418,6 @@ def test_no_rollback_at_chunk_switches_when_chunks_agree() -> None:
             xs.append(cmd.T_left[0, 3])
             errs.append(abs(cmd.T_left[0, 3] - x_at(now)))
     assert len(xs) > 250 and ex.counters["blends"] >= 18
+    assert ex.counters["switches_in_blend"] >= 17  # a chunk every 15 ticks, a 20-tick blend: they overlap
     assert all(b >= a for a, b in zip(xs, xs[1:], strict=False))
     assert max(errs) <= v_m_s * P / 1e9 / 2 + 1e-9  # within half a step of "now"

@@ -76,6 +76,23 @@ def run_switches(policy: str) -> tuple[dict[str, int], list[ExecStatus]]:
     return ex.counters, status
 
 
+def test_bringup_switch_policy_flag_sets_the_one_key_for_every_node_that_reads_it(capsys) -> None:
+    from dextacwam_ros.bringup import merge_overrides, node_overrides, parse_args
+
+    readers = {n for n, c in NODE_CONFIGS.items() if any(cls is SwitchParams for cls, _ in c)}
+    assert readers == {"inference_node", "executor_node"}
+    ov = node_overrides(parse_args(["--switch-policy", "rtc", "--no-monitor"]))
+    assert {n for n, kvs in ov.items() if "switch_policy:=rtc" in kvs} == readers
+    for n in readers:  # each node's own params copy: node section and the stack-wide section agree
+        d = merge_overrides(params_dir() / "stack.yaml", n, ov[n])
+        assert d[n]["ros__parameters"]["switch_policy"] == "rtc"
+        assert d["/**"]["ros__parameters"]["switch_policy"] == "rtc"
+    assert not any("switch_policy" in kv for kv in node_overrides(parse_args(["--no-monitor"])).get("executor_node", []))
+    with pytest.raises(SystemExit):
+        parse_args(["--switch-policy", "smooth"])
+    assert "invalid choice: 'smooth'" in capsys.readouterr().err
+
+
 def test_executor_blends_per_switch_policy() -> None:
     c_blend, st_blend = run_switches("blend")
     c_naive, st_naive = run_switches("naive")
@@ -255,7 +272,7 @@ def test_rtc_policy_chunk_matches_the_previous_prefix_on_the_real_model() -> Non
 @pytest.mark.timeout(900)
 def test_rtc_from_the_one_stack_key_reaches_both_nodes_of_the_running_stack(tmp_path) -> None:
     """`/**: switch_policy: rtc` in the params file: both nodes report rtc, the inference node guides chunks and
-    the executor blends only switches from a frozen command (checked by counters and reports, never timing)."""
+    the executor blends only switches from a frozen command or a blend (checked by counters, never timing)."""
     import os
 
     from stack_harness import DEMO_BAG, Probe, model_ready, replay_args
@@ -283,9 +300,10 @@ def test_rtc_from_the_one_stack_key_reaches_both_nodes_of_the_running_stack(tmp_
             inf, exe = dict(probe.latency["inference_node"]), dict(probe.latency["executor_node"])
         assert inf["switch_policy"] == "rtc" and exe["switch_policy"] == "rtc"
         assert float(inf.get("rtc.no_previous", 0)) >= 1  # the first chunk had nothing to guide against
-        # blended only from a frozen command: the first chunk and each switch after running out (on a machine
-        # that keeps up, every other switch is played at once; under load chunks may run out, then they blend)
-        assert int(exe["executor.blends"]) <= 1 + int(exe["executor.exhausted"])
+        # blended only from a frozen command or a blend under way: the first chunk, each switch after running out
+        # and each switch during a blend (on a machine that keeps up, every other switch is played at once;
+        # under load chunks may run out, then they blend)
+        assert int(exe["executor.blends"]) <= 1 + int(exe["executor.exhausted"]) + int(exe["executor.switches_in_blend"])
         assert int(exe["executor.chunk_switches"]) == int(exe["executor.blends"]) + int(exe["executor.switches_unblended"])
         assert "chunks_late" in inf
         assert not [c.name for c in b.dead() if c.name != "bag_replay"]

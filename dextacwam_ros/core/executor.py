@@ -203,8 +203,8 @@ _MAX_QUEUED = 4
 def _counter_names() -> list[str]:
     base = ["ticks", "idle_ticks", "idle_ticks_warmup", "held_inputs_stopped", "ticks_before_first_chunk", "not_ready_ticks",
             "skipped_steps", "skipped_steps_latency", "skipped_steps_late", "repeated_steps", "clamp_pose", "clamp_hand",
-            "clamped_ticks", "blends", "switches_unblended", "chunk_switches", "accepted", "rejected", "exhausted", "time_resets",
-            "dropped_unplayed"]
+            "clamped_ticks", "blends", "switches_in_blend", "switches_unblended", "chunk_switches", "accepted", "rejected",
+            "exhausted", "time_resets", "dropped_unplayed"]
     return base + [f"rejected.{r.value}" for r in RejectReason]
 
 
@@ -340,6 +340,7 @@ class ChunkExecutor:
             skipped = max(0, k)
             c["skipped_steps_latency"] += skipped
             src, kind = self._switch_source(now_ns)
+            c["switches_in_blend"] += kind == "blend"
             self._blend = self._offset_blend(src, chosen.at(k)) if self._blends_from(kind) else None
             c["blends" if self._blend is not None else "switches_unblended"] += 1
             self._playing = chosen
