@@ -42,7 +42,8 @@ def run(seconds: float, cameras: list[str], hw: tuple[int, int]) -> dict:
         t = time.process_time()
         sim.step()
         t1 = time.process_time()
-        obs = sim.observe(images=False)
+        obs = sim.observe(images=False)  # wrenches, taxel depths, joint states
+        t_state = time.process_time()
         cams = {}
         if sim._renderer is not None:
             for v in sim.cameras:
@@ -52,8 +53,8 @@ def run(seconds: float, cameras: list[str], hw: tuple[int, int]) -> dict:
         tac = {k_: sim.tactile_renderers[k_].render(obs.contacts[k_], sim.frame) for k_ in sim.fingers}
         t3 = time.process_time()
         cpu["physics"] += t1 - t
-        cpu["cameras"] += t2 - t1
-        cpu["tactile_and_state"] += (t3 - t2) + 0.0
+        cpu["cameras"] += t2 - t_state
+        cpu["tactile_and_state"] += (t3 - t2) + (t_state - t1)
         in_contact.append(sum(c.active for c in obs.contacts.values()))
         assert len(tac) == len(sim.fingers)
     wall, total = time.perf_counter() - wall0, time.process_time() - cpu0
