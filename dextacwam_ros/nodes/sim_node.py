@@ -24,6 +24,7 @@ import msg_adapters as ma
 from dextacwam_ros.nodes.common import COMMAND_QOS, FINGER_QOS, SENSOR_QOS, STATE_QOS, StackNode
 from dextacwam_ros.nodes.runner import run_node
 from dextacwam_ros.sim.config import SimParams
+from dextacwam_ros.sim.tasks import PushTask
 from dextacwam_ros.sim.world import WARNINGS, SimRobot
 
 
@@ -50,6 +51,9 @@ class SimNode(StackNode):
         self._stop = threading.Event()
         self.error: BaseException | None = None
         self.set_health("physics", ma.OK, f"episode seed {self.sim.seed}")
+        self.task = PushTask() if p.task == "push" else None
+        self.task_start = self.sim.cube_pose()
+        self.task_success = False
         self._thread = threading.Thread(target=self._run, name="sim", daemon=False)
         self._thread.start()
         self.get_logger().info(
@@ -102,6 +106,9 @@ class SimNode(StackNode):
                 if not self.sim.step():
                     why = WARNINGS[-1] if WARNINGS else "non-finite state"
                     self.set_health("physics", ma.WARN, f"blow-up, episode reset ({resets + 1} so far): {why}", sticky=True)
+                    self.task_start = self.sim.cube_pose()
+                if self.task is not None and self.frames % 10 == 0:
+                    self._report_task()
             obs = self.sim.observe()  # reads the state only; commands meanwhile change targets, not the state
             self.frames += 1
             self._publish(obs, self.t0_ns + self.frames * self.sim.frame_ns)
@@ -112,6 +119,12 @@ class SimNode(StackNode):
                 self.late_frames += 1
             elif self._stop.wait(delay):
                 break
+
+    def _report_task(self) -> None:
+        cube = self.sim.cube_pose()
+        self.task_success = self.task.success(self.task_start, cube)
+        self.set_health("task", ma.OK, f"{self.p.task}: {'success' if self.task_success else 'not yet'}",
+                        cube=cube[:3, 3].round(4).tolist(), goal=self.task.goal(self.task_start).round(4).tolist())
 
     def _publish(self, obs: Any, t_ns: int) -> None:
         lay = self.layout
@@ -129,7 +142,7 @@ class SimNode(StackNode):
         with self._lock:
             counters = dict(self.sim.counters)
         return {"frames": self.frames, "late_frames": self.late_frames, "real_time_factor": round(self.rtf_achieved, 3),
-                "episode": self.sim.episode, **counters}
+                "episode": self.sim.episode, "task_success": int(self.task_success), **counters}
 
     def on_shutdown(self) -> None:
         self._stop.set()

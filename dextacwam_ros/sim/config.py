@@ -27,6 +27,8 @@ class SimParams:
     max_ee_speed_mps: float = param(1.0, "the palm's target moves towards a commanded EE pose at most this fast")
     max_ee_angular_speed_rps: float = param(3.0, "... and turns at most this fast (rad/s)")
     publish_clock: bool = param(True, "publish the simulation time on /clock")
+    task: str = param("", "task whose success sim_node reports on /diagnostics (component task; sim/tasks.py)",
+                      choices=("", "push"))
 
     def check(self) -> None:
         if not (0.0 < self.real_time_factor <= 100.0):

@@ -114,3 +114,38 @@ def run_push(sim: SimRobot, task: PushTask | None = None, act: bool = True, max_
             "cube_end": cube[:3, 3].round(4).tolist(), "goal": task.goal(expert.cube_start).round(4).tolist(),
             "frames": k + 1, "frames_touching": touched * 3}
     return task.success(expert.cube_start, cube), info
+
+
+class PushPlan:
+    """The push as an open-loop EE plan from the cube's start position (no feedback): what a demonstrator
+    outside the sim can follow, e.g. as chunks through the executor. target(t) is the EE pose t seconds
+    after the plan starts at `ee_start`."""
+
+    def __init__(self, cube_xyz: np.ndarray, ee_start: np.ndarray, task: PushTask | None = None) -> None:
+        task = task or PushTask()
+        c = np.asarray(cube_xyz, dtype=np.float64)
+        z = 0.006 + TIP_REACH_M
+        x0 = c[0] - CUBE_HALF_M * 1.45 - PAD_OFFSET_M - 0.02
+        x_end = c[0] - CUBE_HALF_M - PAD_OFFSET_M + task.push_m
+        self.points = [np.asarray(ee_start, dtype=np.float64), np.array([x0, c[1], 0.16]), np.array([x0, c[1], z]),
+                       np.array([x_end, c[1], z]), np.array([x_end - 0.05, c[1], z + 0.01]), np.array([x_end - 0.06, c[1], 0.16])]
+        speeds = (0.25, 0.25, 0.08, 0.2, 0.25)  # m/s per segment: slow while pushing
+        self.durations = [max(0.3, float(np.linalg.norm(b - a)) / v)
+                          for a, b, v in zip(self.points[:-1], self.points[1:], speeds, strict=True)]
+        self.duration_s = float(sum(self.durations))
+
+    def target(self, t_s: float) -> np.ndarray:
+        for (a, b), d in zip(zip(self.points, self.points[1:], strict=False), self.durations, strict=True):
+            if t_s <= d:
+                u = max(0.0, t_s) / d
+                return se3.make_pose(R_TOP_DOWN, a + (b - a) * (u * u * (3.0 - 2.0 * u)))
+            t_s -= d
+        return se3.make_pose(R_TOP_DOWN, self.points[-1])
+
+
+def seeded_cube_start(seed: int, layout: object) -> np.ndarray:
+    """The cube's start position of a seed (as SimRobot.reset places it), without a sim."""
+    from dextacwam_ros.recorder.scenario import draw_params
+
+    ep = draw_params("handover", int(seed), 10.0, layout)
+    return np.array([*ep.cube_xy, CUBE_HALF_M])

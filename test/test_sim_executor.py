@@ -1,0 +1,137 @@
+"""Closed loop through the real executor: a scripted push, sent as chunks, drives sim_node's palm; the sim judges success."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mujoco")
+
+import msg_adapters as ma  # noqa: E402
+from dextacwam_ros.core import se3  # noqa: E402
+from dextacwam_ros.layout import load_layout, params_dir  # noqa: E402
+from dextacwam_ros.nodes.runner import PARENT_PID_ENV  # noqa: E402
+from dextacwam_ros.sim.tasks import PushPlan, seeded_cube_start  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+LAY = load_layout()
+SEED = 7
+pytestmark = pytest.mark.timeout(240)  # liveness bound only
+
+
+def _start(module: str, *ros_args: str) -> subprocess.Popen:
+    env = dict(os.environ, **{PARENT_PID_ENV: str(os.getpid())})
+    return subprocess.Popen([sys.executable, "-m", module, "--ros-args", *ros_args], cwd=ROOT, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+
+
+def _stop(p: subprocess.Popen) -> str:
+    if p.poll() is None:
+        os.killpg(p.pid, signal.SIGINT)
+    try:
+        return p.communicate(timeout=30)[0]
+    except subprocess.TimeoutExpired:
+        os.killpg(p.pid, signal.SIGKILL)
+        return p.communicate()[0]
+
+
+def test_a_scripted_push_through_the_executor_succeeds_in_the_sim() -> None:
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.executors import SingleThreadedExecutor
+    from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
+
+    from dextacwam_ros.nodes.common import CHUNK_QOS, COMMAND_QOS, DIAG_QOS, STATE_QOS
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    node = rclpy.create_node("sim_push_expert", context=ctx)
+    lock = threading.Lock()
+    poses: dict[str, dict[int, np.ndarray]] = {h: {} for h in LAY.hands}
+    task_msgs: list[str] = []
+    n_targets = [0]
+
+    def on_pose(h: str, m: PoseStamped) -> None:
+        with lock:
+            poses[h][ma.stamp_ns(m)] = ma.pose_to_matrix(m)
+
+    def on_diag(m: DiagnosticArray) -> None:
+        with lock:
+            task_msgs.extend(st.message for st in m.status if st.name == "dextacwam/sim_node/task")
+
+    def on_target(_m: PoseStamped) -> None:
+        with lock:
+            n_targets[0] += 1
+
+    for h in LAY.hands:
+        node.create_subscription(PoseStamped, LAY.topic("ee_pose", hand=h), lambda m, h=h: on_pose(h, m), STATE_QOS)
+    node.create_subscription(DiagnosticArray, LAY.topic("diagnostics"), on_diag, DIAG_QOS)
+    node.create_subscription(PoseStamped, LAY.topic("ee_target", hand=LAY.hands[0]), on_target, COMMAND_QOS)
+    pub_arms = node.create_publisher(MultiDOFJointTrajectory, LAY.topic("chunk_arms"), CHUNK_QOS)
+    pub_hands = node.create_publisher(JointTrajectory, LAY.topic("chunk_hands"), CHUNK_QOS)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    stop = threading.Event()
+    spinner = threading.Thread(target=lambda: [ex.spin_once(timeout_sec=0.05) for _ in iter(stop.is_set, True)])
+    spinner.start()
+    executor = _start("dextacwam_ros.nodes.executor_node", "--params-file", str(params_dir() / "stack.yaml"))
+    sim = _start("dextacwam_ros.nodes.sim_node", "-p", f"seed:={SEED}", "-p", "task:=push",
+                 "-p", "camera_height:=48", "-p", "camera_width:=64")
+    outs = {}
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not (all(poses[h] for h in LAY.hands) and executor_ready(node)):
+            assert sim.poll() is None and executor.poll() is None, (sim.poll(), executor.poll())
+            time.sleep(0.1)
+        with lock:
+            t_start = max(set(poses[LAY.hands[0]]) & set(poses[LAY.hands[1]]))
+            T_start = {h: poses[h][t_start] for h in LAY.hands}
+        plan = PushPlan(seeded_cube_start(SEED, LAY), T_start[LAY.hands[0]][:3, 3])
+        t_ready = time.monotonic()
+        steps = np.arange(LAY.chunk_len) / LAY.rate_hz
+        deadline = time.monotonic() + plan.duration_s * 4 + 30
+        while time.monotonic() < deadline:
+            with lock:
+                t0 = max(set(poses[LAY.hands[0]]) & set(poses[LAY.hands[1]]))
+                anchor = {h: poses[h][t0] for h in LAY.hands}
+                done = any(msg.endswith(": success") for msg in task_msgs)
+            if done:
+                break
+            tau = (t0 - t_start) / 1e9
+            rel = np.empty((LAY.chunk_len, len(LAY.hands), 4, 4))
+            for k, dt in enumerate(steps):
+                rel[k, 0] = se3.relative(anchor[LAY.hands[0]], plan.target(tau + dt))
+                rel[k, 1] = se3.relative(anchor[LAY.hands[1]], T_start[LAY.hands[1]])  # the other hand holds still
+            arms, hands = ma.chunk_to_msgs(t0, rel, np.zeros((LAY.chunk_len, len(LAY.hand_joint_names))), LAY)
+            pub_arms.publish(arms)
+            pub_hands.publish(hands)
+            time.sleep(0.2)
+        with lock:
+            msgs, targets = list(task_msgs), n_targets[0]
+        print(f"\nplan {plan.duration_s:.1f} s; success after {time.monotonic() - t_ready:.1f} s; {targets} executor targets")
+    finally:
+        outs["sim_node"] = _stop(sim)
+        outs["executor_node"] = _stop(executor)
+        stop.set()
+        spinner.join(timeout=5)
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+    assert targets > 30, (targets, outs["executor_node"][-2000:])
+    assert msgs and msgs[0].endswith(": not yet"), msgs[:3]  # the cube started away from the goal
+    assert msgs[-1] == "push: success", (msgs[-3:], outs["sim_node"][-2000:])
+    assert sim.returncode == 0 and executor.returncode == 0, outs
+
+
+def executor_ready(node) -> bool:
+    """The executor subscribes to the chunk topic (it is up and discovered)."""
+    return node.count_subscribers(LAY.topic("chunk_arms")) > 0
