@@ -15,6 +15,7 @@ from dextacwam_ros.bridge.config import BridgeParams, zenoh_config
 from dextacwam_ros.bridge.errors import BridgeConfigError, BridgeWireError
 from dextacwam_ros.bridge.inbox import Inbox
 from dextacwam_ros.bridge.keys import key_to_topic, liveliness_key, namespace_scope, topic_to_key
+from dextacwam_ros.bridge.rate import RateGate
 from dextacwam_ros.bridge.routes import RouteTable, build_routes, parse_route, stack_routes
 from dextacwam_ros.core.params import build
 from dextacwam_ros.layout import load_layout, params_dir
@@ -271,3 +272,15 @@ def test_tls_with_user_password_from_the_example_configs(tmp_path):
     finally:
         sub.undeclare()
         server.close()
+
+
+def test_rate_gate_bursts_to_the_rate_then_sustains_it_per_key():
+    g = RateGate(10.0)
+    assert sum(g.allow("a", 0.0) for _ in range(25)) == 10  # a full bucket: 10 at once, then refused
+    assert g.allow("b", 0.0)  # keys are independent
+    assert not g.allow("a", 0.05) and g.allow("a", 0.1)  # refills at 10/s: one more after 0.1 s
+    assert sum(g.allow("a", 0.1 + i / 100) for i in range(1, 101)) == 10  # 100/s offered for 1 s: 10/s kept
+    assert sum(g.allow("a", 100.0) for _ in range(25)) == 10  # an idle key refills to the burst, no more
+    assert all(RateGate(0).allow("a", 0.0) for _ in range(1000))  # 0: no limit
+    with pytest.raises(BridgeConfigError, match="max_rate_hz"):
+        build(BridgeParams, {"max_rate_hz": -1.0})

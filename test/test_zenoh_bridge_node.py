@@ -142,6 +142,42 @@ def test_unexpected_keys_and_bad_payloads_are_dropped_counted_diagnosed_never_re
         z.close()
 
 
+def test_a_flood_on_one_key_is_cut_to_the_rate_counted_and_the_bridge_keeps_forwarding(pair):
+    from std_msgs.msg import Float32MultiArray
+
+    r, lay = pair["r"], load_layout()
+    forces = lay.topic("chunk_forces")
+    r.listen(forces, "std_msgs/msg/Float32MultiArray")
+    raw = serialize_message(Float32MultiArray(data=[1.0, 2.0]))
+    z = zenoh_peer(pair["endpoint"])
+    rate = 200.0  # BridgeParams.max_rate_hz as the pair runs it (the default)
+    try:
+        wait_for(lambda: len(r.received(forces)) >= 1, 20, "one sample through", every=lambda: z.put("dextacwam/action_chunk/forces", raw))
+        time.sleep(1.5)  # the key's bucket refills
+        before = len(r.received(forces))
+        n, t0 = 3000, time.monotonic()
+        for _ in range(n):
+            z.put("dextacwam/action_chunk/forces", raw)
+        burst_s = time.monotonic() - t0
+        allowed = rate + rate * burst_s + 1  # a full bucket plus what refilled while the flood ran
+        wait_for(lambda: r.counter("zenoh_bridge_robot", "dropped_flood") >= n - allowed - 50, 20, "flood counted")
+        assert any(d[2] == ma.ERROR and "'dextacwam/action_chunk/forces'" in d[3]
+                   for d in r.diag_since(t0, "zenoh_bridge_robot/zenoh_input/flood"))
+        time.sleep(1.0)
+        assert len(r.received(forces)) - before <= allowed, (len(r.received(forces)) - before, allowed)
+        # a peer that vanishes in the middle of a large message: the bridge lives and forwards the next one
+        z.put("dextacwam/tactile/left", b"\x00\x01\x00\x00" + bytes(8 << 20))
+        z.close()
+        z = zenoh_peer(pair["endpoint"])
+        time.sleep(1.5)
+        after = len(r.received(forces))
+        wait_for(lambda: len(r.received(forces)) > after, 20, "forwarding goes on",
+                 every=lambda: z.put("dextacwam/action_chunk/forces", raw))
+        assert not pair["robot"].dead()
+    finally:
+        z.close()
+
+
 def test_compressed_images_arrive_as_raw_images_png_exact_jpeg_within_tolerance(pair):
     r, g = pair["r"], pair["g"]
     fingertip = demo_raw("/tactile/left/index/image_raw", 3)

@@ -28,6 +28,8 @@ class BridgeParams:
                              choices=("raw", "compressed"))
     jpeg_quality: int = param(90, "JPEG quality (1-100) of compressed colour images")
     png_level: int = param(1, "PNG compression level (0-9; higher: smaller, slower)")
+    max_rate_hz: float = param(200.0, "samples per second accepted from Zenoh on one key (bursts up to as many); "
+                               "beyond it they are dropped, counted and reported (0: no limit)")
 
     def check(self) -> None:
         """Called by core.params.build once the values are in (the node does not start on an error)."""
@@ -38,6 +40,8 @@ class BridgeParams:
             raise BridgeConfigError(f"jpeg_quality must be in 1..100, got {self.jpeg_quality}")
         if not 0 <= self.png_level <= 9:
             raise BridgeConfigError(f"png_level must be in 0..9, got {self.png_level}")
+        if not self.max_rate_hz >= 0:
+            raise BridgeConfigError(f"max_rate_hz must be >= 0 (0: no limit), got {self.max_rate_hz}")
 
 
 def endpoints(text: str) -> list[str]:

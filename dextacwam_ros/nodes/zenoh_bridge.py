@@ -24,6 +24,7 @@ from dextacwam_ros.bridge.config import BridgeParams, zenoh_config
 from dextacwam_ros.bridge.errors import BridgeWireError
 from dextacwam_ros.bridge.inbox import Inbox
 from dextacwam_ros.bridge.keys import liveliness_key, namespace_scope
+from dextacwam_ros.bridge.rate import RateGate
 from dextacwam_ros.bridge.routes import Route, RouteTable, build_routes
 from dextacwam_ros.layout import resolve_package_file
 from dextacwam_ros.nodes.common import StackNode
@@ -56,6 +57,7 @@ class ZenohBridge(StackNode):
                                      ros_qos(r), raw=True)
         self.ros_pubs = {k: self.create_publisher(msg_class(r.msg_type), r.topic, ros_qos(r)) for k, r in self.table.incoming.items()}
         self.inbox = Inbox({k: 1 if r.qos.latest_only else r.qos.depth for k, r in self.table.incoming.items()})
+        self.gate = RateGate(p.max_rate_hz)
         self._worker = threading.Thread(target=self._work, name="zenoh_to_ros", daemon=False)
         self._worker.start()
         self.sub = self.session.declare_subscriber(namespace_scope(ns), self._on_sample, allowed_origin=zenoh.Locality.REMOTE)
@@ -100,6 +102,9 @@ class ZenohBridge(StackNode):
             if key not in self.table.incoming or sample.kind != zenoh.SampleKind.PUT:
                 self._reject("unexpected_key", f"{str(sample.kind).split('.')[-1]} on key {key!r}, not one of the "
                              f"{len(self.table.incoming)} configured keys from '{self.p.peer}'")
+                return
+            if not self.gate.allow(key, time.monotonic()):
+                self._reject("flood", f"more than {self.p.max_rate_hz:g} samples/s on key {key!r} (max_rate_hz)")
                 return
             att = sample.attachment.to_bytes() if sample.attachment is not None else b""
             self.inbox.put(key, (sample.payload.to_bytes(), att, time.perf_counter()))
@@ -147,7 +152,7 @@ class ZenohBridge(StackNode):
     def extra_latency_values(self) -> dict[str, int]:
         vals = {f"{self.table.incoming[k].topic}.superseded": n for k, n in self.inbox.pushed_out.items() if n}
         vals["dropped_messages"] = sum(self.latency.counter(f"dropped_{k}")
-                                       for k in ("unexpected_key", "bad_payload", "bad_local_image"))
+                                       for k in ("unexpected_key", "bad_payload", "bad_local_image", "flood"))
         return vals
 
     def on_shutdown(self) -> None:
