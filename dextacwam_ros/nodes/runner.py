@@ -68,6 +68,7 @@ def run_node(factory: Callable[[], Any], args: Sequence[str] | None = None, thre
     node = None
     executor = MultiThreadedExecutor(num_threads=threads) if threads > 1 else SingleThreadedExecutor()
     spin_error: list[BaseException] = []
+    shutting_down = threading.Event()  # set from the main thread only (never from a signal handler)
 
     def _spin() -> None:
         _, why = realtime.apply("spin")  # message callbacks preempt this process's workers (and other processes)
@@ -76,7 +77,10 @@ def run_node(factory: Callable[[], Any], args: Sequence[str] | None = None, thre
         try:
             executor.spin()
         except BaseException as exc:  # noqa: BLE001 - reported below, then shut down
-            spin_error.append(exc)
+            # once the shutdown has begun, a callback still running past executor.shutdown's timeout (a busy
+            # node on a loaded machine) makes the spin raise on the destroyed node (InvalidHandle): not a failure
+            if not shutting_down.is_set():
+                spin_error.append(exc)
             stop.set()
 
     spinner = threading.Thread(target=_spin, name="spin", daemon=False)
@@ -88,6 +92,7 @@ def run_node(factory: Callable[[], Any], args: Sequence[str] | None = None, thre
             if getattr(node, "finished", False):  # a node may end itself (e.g. bag replay done)
                 break
     finally:
+        shutting_down.set()
         if hasattr(node, "on_shutdown"):
             try:
                 node.on_shutdown()
