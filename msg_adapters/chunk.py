@@ -1,4 +1,4 @@
-"""The action chunk (DESIGN.md section 3) <-> arrays: MultiDOFJointTrajectory (arms) + JointTrajectory (hands)."""
+"""The action chunk <-> arrays: MultiDOFJointTrajectory (arms) + JointTrajectory (hands)."""
 
 from __future__ import annotations
 

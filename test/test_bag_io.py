@@ -61,7 +61,7 @@ def test_bare_mcap_file_reads_like_the_bag():
 
 
 def test_rclpy_serialized_bag_reads_despite_fast_cdr_padding(tmp_path):
-    """rclpy adds bytes after an empty trailing float64[]; plain rosbags refuses it (REFERENCE.md D)."""
+    """rclpy adds bytes after an empty trailing float64[]; plain rosbags refuses it."""
     names = ["j1", "j2", "j3"]
     with BagWriter(tmp_path / "rclpy_bag") as w:
         for k in range(5):

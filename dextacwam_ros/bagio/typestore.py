@@ -8,7 +8,7 @@ from typing import Any
 from dextacwam_ros.bagio.errors import BagDecodeError
 
 # rclpy (Fast CDR) may append up to 4 bytes after an empty trailing sequence and pads to 8-byte
-# alignment (REFERENCE.md D); rosbags' own check refuses more than 3 trailing bytes. Accept up to this.
+# alignment; rosbags' own check refuses more than 3 trailing bytes. Accept up to this.
 MAX_TRAILING_BYTES = 12
 
 

@@ -1,4 +1,4 @@
-"""make_episode_bag(): render a scripted episode and write it as a rosbag2 MCAP bag (DESIGN.md section 3 topics)."""
+"""make_episode_bag(): render a scripted episode and write it as a rosbag2 MCAP bag (the layout's robot topics)."""
 
 from __future__ import annotations
 

@@ -9,7 +9,7 @@ from dextacwam_ros.core.params import param
 from dextacwam_ros.replay.errors import ReplayConfigError
 
 # Large sensor messages: reliable keep-last (with Fast DDS LARGE_DATA this is the
-# low-latency choice; BEST_EFFORT over UDP lost most large messages, REFERENCE.md D).
+# low-latency choice; BEST_EFFORT over UDP lost most large messages, measured).
 _SENSOR_TYPES = {"sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage", "sensor_msgs/msg/PointCloud2"}
 _LATCHED_TOPICS = {"/tf_static"}
 
