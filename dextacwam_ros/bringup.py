@@ -257,6 +257,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--switch-policy", choices=[p.value for p in SwitchPolicy], default=None,
                     help="chunk switches: naive, blend or rtc, for the inference node and the executor together "
                     "(default: the params file's switch_policy)")
+    ap.add_argument("--sim-time", action="store_true",
+                    help="simulated time: the replay publishes /clock from the bag's own stamps (restamp off) and "
+                    "every node runs with use_sim_time:=true, so --rate slows or speeds up the whole stack")
     ap.add_argument("--synchronous", action="store_true",
                     help="baseline: infer, then play the whole chunk (the authors' client), for comparison")
     ap.add_argument("--ready-timeout", type=float, default=180.0, help="seconds to wait for the inference node")
@@ -293,6 +296,12 @@ def node_overrides(a: argparse.Namespace) -> dict[str, list[str]]:
         for node, configs in NODE_CONFIGS.items():  # every node that reads the one stack-wide key
             if any(cls is SwitchParams for cls, _ in configs):
                 overrides.setdefault(node, []).append(f"switch_policy:={a.switch_policy}")
+    if a.sim_time:
+        for spec in stack.NODES:
+            if spec.name == "bag_replay":  # the clock's source runs on the wall clock
+                overrides.setdefault(spec.name, []).extend(["publish_clock:=true", "restamp:=false"])
+            elif spec.name != "sim_node":  # the simulator is a clock source of its own
+                overrides.setdefault(spec.name, []).append("use_sim_time:=true")
     if a.synchronous:
         overrides.setdefault("inference_node", []).append("mode:=synchronous")
         overrides.setdefault("executor_node", []).append("latency_matching:=false")

@@ -135,6 +135,24 @@ def test_loop_keeps_restamped_time_moving_forward_and_raw_mode_goes_back(short_b
         assert [d for _, d in raw[:n_frames]] == [m.rawdata for m in bag.messages([js])]
 
 
+def test_clock_follows_bag_time_and_stays_at_the_end_once_played_out(short_bag):
+    """/clock without restamping is the bag time being played; a replay that does not loop leaves it at the bag's
+    end (a clock that wrapped to the start would make every use_sim_time node see time go back)."""
+    js = LAY.topic("joint_states")
+    _, _, player = _play(short_bag, ReplayConfig(rate=10.0, topics=(js,), restamp=False))
+    with open_bag(short_bag) as bag:
+        start, end = bag.start_ns, bag.end_ns
+    t_end = player.clock_ns()
+    assert t_end == end
+    import time
+
+    time.sleep(0.1)  # 1 s of bag time at 10x: past the end, where the timeline would wrap
+    assert player.clock_ns() == end
+    _, _, looping = _play(short_bag, ReplayConfig(rate=10.0, loop=True, topics=(js,), restamp=False), limit=3)
+    time.sleep(0.1)
+    assert start <= looping.clock_ns() < end  # a looping replay's clock does go round
+
+
 def test_topic_selection_remap_and_start_offset(short_bag):
     js, cam = LAY.topic("joint_states"), LAY.topic("camera_raw", view="head")
     cfg = ReplayConfig(rate=10.0, topics=(js, cam), remap={cam: "/replayed/head"}, start_offset_s=0.2)

@@ -9,6 +9,7 @@ from typing import Any, TypeVar
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -18,10 +19,12 @@ from dextacwam_ros.core.stack_params import StackNodeParams
 from dextacwam_ros.core.timing import LatencyMonitor
 from dextacwam_ros.layout import Layout, load_layout
 
+STEADY = Clock(clock_type=ClockType.STEADY_TIME)  # wall-clock timers that sim time does not stop
+
 C = TypeVar("C")
 
 # Sensor streams: reliable keep-last, over the shared-memory profile in params/fastdds.xml
-# (BEST_EFFORT over the default UDP transport lost most large messages: REFERENCE.md D).
+# (BEST_EFFORT over the default UDP transport lost most large messages, measured).
 SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.RELIABLE)
 # Fingertip frames into the tactile node: every frame counts there (a blank run is judged frame by
 # frame, a hand stack needs all five fingers of a capture), and frames are small (about 1 s here).
@@ -108,7 +111,8 @@ class StackNode(Node):
         lay = self.layout
         self.pub_latency = self.create_publisher(DiagnosticArray, lay.topic("latency"), DIAG_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, lay.topic("diagnostics"), DIAG_QOS)
-        self.create_timer(diag_period_s, self._publish_diagnostics)
+        # on the steady clock: health and latency are reported with use_sim_time too, before the first /clock
+        self.create_timer(diag_period_s, self._publish_diagnostics, clock=STEADY)
         self.finished = False
 
     # -- callbacks never kill the node ------------------------------------------------------------

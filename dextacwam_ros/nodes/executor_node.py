@@ -31,6 +31,8 @@ from dextacwam_ros.core.timing import PeriodicSchedule
 from dextacwam_ros.nodes.common import CHUNK_QOS, COMMAND_QOS, STATE_QOS, StackNode, stamp_ns
 from dextacwam_ros.nodes.runner import run_node
 
+SIM_TIME_POLL_S = 0.002  # with use_sim_time: the longest wall-clock sleep between looks at the clock
+
 
 class ExecutorNode(StackNode):
     def __init__(self) -> None:
@@ -147,13 +149,23 @@ class ExecutorNode(StackNode):
     def _loop(self) -> None:
         self._raise_priority()
         period = self.layout.period_ns
-        sched = PeriodicSchedule(period, self.now_ns())
+        sched: PeriodicSchedule | None = None
+        clock = self.get_clock()
         while not self._stop.is_set():
+            # use_sim_time: ticks follow /clock, which may run slower or faster than the wall clock, so the
+            # thread sleeps in short wall-clock steps; and the grid starts only once a /clock has arrived
+            sim = bool(getattr(clock, "ros_time_is_active", False))
             now = self.now_ns()
+            if sim and now == 0:
+                time.sleep(SIM_TIME_POLL_S)
+                continue
+            if sched is None:
+                sched = PeriodicSchedule(period, now)
             if not sched.is_due(now):
                 # one sleep to the deadline: with SCHED_FIFO the wake-up is within ~0.1 ms; no
                 # spinning (a spinning real-time thread would starve this process's spin thread)
-                time.sleep(sched.sleep_ns(now) / 1e9)
+                wait_s = sched.sleep_ns(now) / 1e9
+                time.sleep(min(wait_s, SIM_TIME_POLL_S) if sim else wait_s)
                 continue
             missed = sched.advance(now)
             if missed < 0:

@@ -74,6 +74,7 @@ class Player:
         self.period_ns = int(period_ns)
         self.bag_path = Path(bag_path)
         self.bag = open_bag(bag_path)
+        self._span_ns = (self.bag.start_ns, self.bag.end_ns)  # for /clock, also once the bag is closed
         types = {t: i.msgtype for t, i in self.bag.topics().items() if t not in self.bag.unknown_topics}
         self.topic_map = config.select(types)  # input -> output topic
         self.msgtypes = {t: types[t] for t in self.topic_map}
@@ -158,11 +159,14 @@ class Player:
     def clock_ns(self) -> int:
         """Time for /clock: the replay clock when restamping, else the bag time being played."""
         if self.timeline is None:
-            return self.bag.start_ns if not self.cfg.restamp else self.wall_ns()
+            return self._span_ns[0] if not self.cfg.restamp else self.wall_ns()
         now = self.replay_now_ns()
         if self.cfg.restamp:
             return now
-        return self.timeline.bag_ns(now)[0]
+        t, loop = self.timeline.bag_ns(now)
+        if loop > 0 and not self.cfg.loop:
+            return self._span_ns[1]  # played out: the clock stays at the end instead of wrapping to the start
+        return t
 
     def _wait_until(self, due_mono: int) -> bool:
         """Sleep until due_mono; False once stopped (also when the message is already due: nothing is

@@ -1,0 +1,63 @@
+"""Simulated time: `dextacwam-stack --sim-time` replays the demo bag with /clock from the bag's own stamps and
+every node on use_sim_time. The executor ticks at 30 Hz of simulated time, whatever the replay rate: at 0.5x
+the commands are 30 Hz apart in their stamps (not 15); at 2x the tick grid covers twice the wall time; a looped
+bag's clock goes back and the executor resets, counted. Counts from the bring-up's report, no wall-clock rates."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+from stack_harness import DEMO_BAG
+
+from dextacwam_ros.bagio import open_bag
+from dextacwam_ros.layout import load_layout
+
+pytestmark = pytest.mark.timeout(600)
+
+
+def _run(tmp, rate: float, *extra: str) -> dict:
+    import os
+
+    rep = tmp / f"report_{rate:g}.json"
+    cmd = [sys.executable, "-m", "dextacwam_ros.bringup", "--bag", str(DEMO_BAG), "--sim-time", "--rate", f"{rate:g}",
+           "--report", str(rep), "--log-dir", str(tmp / f"logs_{rate:g}"), "--domain-id", os.environ["ROS_DOMAIN_ID"], *extra]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=400)
+    assert r.returncode == 0 and rep.exists(), r.stdout[-3000:] + r.stderr[-2000:]
+    return json.loads(rep.read_text())
+
+
+def _executor(report: dict, key: str) -> float:
+    return float(report["nodes"]["executor_node"][key])
+
+
+def test_half_speed_replay_commands_at_30_hz_of_simulated_time(tmp_path):
+    lay = load_layout()
+    with open_bag(DEMO_BAG) as bag:
+        bag_s = (bag.end_ns - bag.start_ns) / 1e9
+    rep = _run(tmp_path, 0.5)
+    run = rep["run"]
+    assert run["chunks_received"] >= 2 and run["commands"] >= 30, run
+    # stamps are simulated time: one tick period apart (15 Hz apart would be the wall clock at 0.5x)
+    assert run["command_period_ms.p50"] == pytest.approx(lay.period_ns / 1e6, abs=0.01), run
+    assert run["command_rate_hz"] == pytest.approx(lay.rate_hz, rel=0.02), run
+    # the grid covers the bag's simulated span once: ~30 Hz x its length, not 30 Hz x the 2x longer wall time
+    slots = _executor(rep, "executor.ticks") + float(rep["nodes"]["executor_node"].get("missed_ticks", 0))
+    assert 0.8 * lay.rate_hz * bag_s <= slots <= lay.rate_hz * bag_s + 3, (slots, bag_s)
+    assert _executor(rep, "executor.time_resets") == 0  # the clock stays at the bag's end once it is played out
+    assert run["non_finite_commands"] == 0 and run["invalid_se3_commands"] == 0
+
+
+def test_double_speed_looped_replay_ticks_on_simulated_time_and_resets_at_each_loop(tmp_path):
+    lay = load_layout()
+    with open_bag(DEMO_BAG) as bag:
+        bag_s = (bag.end_ns - bag.start_ns) / 1e9
+    wall_s = 14.0  # of replay at 2x: up to 28 s of simulated time, less the replay's start-up and 1 s start delay
+    rep = _run(tmp_path, 2.0, "--loop", "--duration", f"{wall_s:g}")
+    slots = _executor(rep, "executor.ticks") + float(rep["nodes"]["executor_node"].get("missed_ticks", 0))
+    # on the wall clock the grid could hold at most 30 x 14 s = 420 slots; on simulated time it holds about
+    # 60 per second of replay after start-up (550-720 with 2-5 s of start-up), never more than 30 x 28 s
+    assert 1.05 * lay.rate_hz * wall_s <= slots <= lay.rate_hz * 2.0 * wall_s + 3, (slots, wall_s)
+    assert 2.0 * wall_s > 2 * bag_s and _executor(rep, "executor.time_resets") >= 1  # a loop sent the clock back
