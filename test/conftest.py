@@ -8,6 +8,11 @@ ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+# MuJoCo picks its GL backend when first imported: headless EGL, as dextacwam_ros.sim sets it, also for a test
+# module that imports mujoco before the sim package (GLFW with no display cannot render, and its failed
+# context then aborts the next renderer in the same process)
+os.environ.setdefault("MUJOCO_GL", "egl")
+
 from dextacwam_ros.ros_env import configure_ros_env  # noqa: E402
 
 # One ROS_DOMAIN_ID per test run (0..101 are valid with default ports; stay in 1..100).
