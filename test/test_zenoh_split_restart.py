@@ -54,7 +54,11 @@ def test_gpu_bridge_killed_then_restarted_holds_then_resumes_without_restarting_
         probe.wait_for(lambda: any(d.level == ma.ERROR and "gone" in d.message
                                    for d in probe.diag_since(t_kill, "zenoh_bridge_robot/peer")),
                        30, "robot bridge reports the GPU side gone")
+        # chunks already on their way to the robot side at the kill may still land for a moment (a loaded
+        # machine); once none has come for longer than a chunk lasts (54 steps, 1.8 s), the executor holds
+        chunk_s = lay.chunk_len * lay.period_ns / 1e9
         probe.wait_for(lambda: _counter(probe, "executor_node", "executor.exhausted") > exhausted0
+                       and time.monotonic() - max(probe.chunks, default=t_kill) > chunk_s + 0.7
                        and any(d.level == ma.ERROR for d in probe.diag_since(t_kill, "executor_node/executor")),
                        60, "executor plays out its chunk and holds with an ERROR")
         t_hold = time.monotonic()

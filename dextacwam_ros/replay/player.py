@@ -164,7 +164,7 @@ class Player:
         if self.cfg.restamp:
             return now
         t, loop = self.timeline.bag_ns(now)
-        if loop > 0 and not self.cfg.loop:
+        if not self.cfg.loop and (loop > 0 or t > self._span_ns[1]):
             return self._span_ns[1]  # played out: the clock stays at the end instead of wrapping to the start
         return t
 
