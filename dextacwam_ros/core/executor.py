@@ -4,7 +4,8 @@ The switch policy (core.rtc.SwitchPolicy) decides how a chunk switch is played: 
 `blend_steps` ticks; `naive` switches at the matched step; `rtc` switches at the matched step when the
 previous chunk was playing (the new chunk was guided towards it) and blends otherwise (from a frozen
 command: the first chunk, after a hold; or from a blend under way), where there was no guidance target.
-A switch during a blend nests: the blend under way goes on underneath the new one.
+A blend decays the offset between where the command was going and the new chunk (docs/executor.md §5); a
+switch during a blend starts from that blend's output.
 
 Pass the *scheduled* tick time as now_ns (PeriodicSchedule.current_tick_ns()): the step played is
 k = round((now - t0) / period), computed in integers, so consecutive ticks advance k by exactly one
