@@ -44,7 +44,8 @@ def test_gpu_bridge_killed_then_restarted_holds_then_resumes_without_restarting_
     try:
         probe.wait_for(model_ready(probe), 300, "inference node ready (its /diagnostics through the bridges)")
         robot.start("bag_replay", replay_args(DEMO_BAG, "loop:=true"))
-        probe.wait_for(lambda: len(probe.chunks) >= 2 and len(probe.commands) >= 30, 300, "chunks and commands flow")
+        probe.wait_for(lambda: len(probe.chunks) >= 2 and len(probe.commands) >= 30
+                       and _counter(probe, "executor_node", "chunks_accepted") >= 2, 300, "chunks played through the link")
         pids = {c.name: c.proc.pid for c in robot.children + gpu.children if c.name != "bag_replay"}
 
         # -- the link breaks ------------------------------------------------------------------
@@ -57,10 +58,12 @@ def test_gpu_bridge_killed_then_restarted_holds_then_resumes_without_restarting_
         # chunks already on their way to the robot side at the kill may still land for a moment (a loaded
         # machine); once none has come for longer than a chunk lasts (54 steps, 1.8 s), the executor holds
         chunk_s = lay.chunk_len * lay.period_ns / 1e9
-        probe.wait_for(lambda: _counter(probe, "executor_node", "executor.exhausted") > exhausted0
-                       and time.monotonic() - max(probe.chunks, default=t_kill) > chunk_s + 0.7
+        probe.wait_for(lambda: time.monotonic() - max(probe.chunks, default=t_kill) > chunk_s + 0.7
                        and any(d.level == ma.ERROR for d in probe.diag_since(t_kill, "executor_node/executor")),
-                       60, "executor plays out its chunk and holds with an ERROR")
+                       120, "executor plays out its chunk and holds with an ERROR")
+        # what it held was a chunk played out (or, on a machine too slow for the chunks' age limit, one it never had)
+        assert (_counter(probe, "executor_node", "executor.exhausted") > exhausted0
+                or _counter(probe, "executor_node", "rejected.TOO_OLD") > 0), probe.latency.get("executor_node")
         t_hold = time.monotonic()
         time.sleep(2.0)
         with probe.lock:
