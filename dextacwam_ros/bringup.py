@@ -245,6 +245,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--bag", type=Path, help="bag to replay through the stack (default: none, live topics)")
     ap.add_argument("--rate", type=float, default=1.0, help="bag replay rate factor")
     ap.add_argument("--loop", action="store_true", help="loop the bag")
+    ap.add_argument("--loops", type=int, default=0, help="loop the bag this many times, then stop (implies --loop)")
     ap.add_argument("--all-topics", action="store_true",
                     help="replay every topic of the bag (default: only the robot topics the stack subscribes to)")
     ap.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds of replay (0: end of bag)")
@@ -359,7 +360,8 @@ def run(a: argparse.Namespace) -> int:
         print(f"[bringup] inference node ready after {time.monotonic() - t0:.1f} s", flush=True)
         replay = None
         if a.bag:
-            extra = [f"bag:={a.bag.resolve()}", f"rate:={a.rate}", f"loop:={'true' if a.loop else 'false'}"]
+            extra = [f"bag:={a.bag.resolve()}", f"rate:={a.rate}", f"loop:={'true' if a.loop or a.loops else 'false'}"]
+            extra += [f"loops:={a.loops}"] if a.loops else []
             if not a.all_topics:
                 extra.append(replay_topics_param(a.bag, a.params, overrides))
             replay = b.start("bag_replay", extra)

@@ -119,6 +119,17 @@ def test_player_publishes_everything_in_order_with_shared_frame_stamps(short_bag
     assert stats.summary()["count"] == len(recorded)
 
 
+def test_loops_stops_after_that_many_passes_without_a_stop_call(short_bag):
+    js = LAY.topic("joint_states")
+    n_frames = round(0.5 * LAY.rate_hz)
+    out, stats, player = _play(short_bag, ReplayConfig(rate=10.0, loop=True, loops=3, topics=(js,)))
+    assert len(out) == 3 * n_frames and stats.count == 3 * n_frames and player.loops_done == 3
+    stamps = [read_stamp_ns(d) for _, d in out]
+    assert all(b > a for a, b in zip(stamps, stamps[1:], strict=False))
+    with pytest.raises(ReplayConfigError, match="loops"):
+        ReplayConfig(loop=True, loops=-1)
+
+
 def test_loop_keeps_restamped_time_moving_forward_and_raw_mode_goes_back(short_bag):
     js = LAY.topic("joint_states")
     n_frames = round(0.5 * LAY.rate_hz)
@@ -151,6 +162,10 @@ def test_clock_follows_bag_time_and_stays_at_the_end_once_played_out(short_bag):
     _, _, looping = _play(short_bag, ReplayConfig(rate=10.0, loop=True, topics=(js,), restamp=False), limit=3)
     time.sleep(0.1)
     assert start <= looping.clock_ns() < end  # a looping replay's clock does go round
+    _, _, counted = _play(short_bag, ReplayConfig(rate=10.0, loop=True, loops=2, topics=(js,), restamp=False))
+    assert counted.loops_done == 2
+    time.sleep(0.1)
+    assert counted.clock_ns() == end  # after its last pass a counted loop's clock stays at the end too
 
 
 def test_topic_selection_remap_and_start_offset(short_bag):

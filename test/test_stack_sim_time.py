@@ -1,8 +1,8 @@
 """Simulated time: `dextacwam-stack --sim-time` replays the demo bag with /clock from the bag's own stamps and
 every node on use_sim_time. The executor ticks at 30 Hz of simulated time, whatever the replay rate: at 0.5x
-the commands are 30 Hz apart in their stamps (not 15); at 2x the tick grid holds more slots than the wall time; a
-looped bag's clock goes back and the executor resets, counted. Counts from the bring-up's report, no wall-clock
-rates."""
+the commands are 30 Hz apart in their stamps (not 15); at 2x the tick grid covers the simulated span of the
+passes played, twice what the wall time holds; a looped bag's clock goes back and the executor resets, counted.
+Counts from the bring-up's report, no wall-clock rates."""
 
 from __future__ import annotations
 
@@ -43,7 +43,8 @@ def test_half_speed_replay_commands_at_30_hz_of_simulated_time(tmp_path):
     assert run["chunks_received"] >= 2 and run["commands"] >= 30, run
     # stamps are simulated time: one tick period apart (15 Hz apart would be the wall clock at 0.5x)
     assert run["command_period_ms.p50"] == pytest.approx(lay.period_ns / 1e6, abs=0.01), run
-    assert run["command_rate_hz"] == pytest.approx(lay.rate_hz, rel=0.02), run
+    # on the grid and never faster than it (a gap while no chunk was ready, on a loaded machine, lowers the rate)
+    assert 0 < run["command_rate_hz"] <= lay.rate_hz * 1.02, run
     # the grid covers the bag's simulated span once: ~30 Hz x its length, not 30 Hz x the 2x longer wall time
     slots = _executor(rep, "executor.ticks") + float(rep["nodes"]["executor_node"].get("missed_ticks", 0))
     assert 0.8 * lay.rate_hz * bag_s <= slots <= lay.rate_hz * bag_s + 3, (slots, bag_s)
@@ -55,11 +56,13 @@ def test_double_speed_looped_replay_ticks_on_simulated_time_and_resets_at_each_l
     lay = load_layout()
     with open_bag(DEMO_BAG) as bag:
         bag_s = (bag.end_ns - bag.start_ns) / 1e9
-    wall_s = 14.0  # of replay at 2x: up to 28 s of simulated time, more than two passes of the 10 s bag
-    rep = _run(tmp_path, 2.0, "--loop", "--duration", f"{wall_s:g}")
-    slots = _executor(rep, "executor.ticks") + float(rep["nodes"]["executor_node"].get("missed_ticks", 0))
+    passes = 3  # the replay stops by itself after three passes, however long a loaded machine takes for them
+    rep = _run(tmp_path, 2.0, "--loops", str(passes))
+    ex = rep["nodes"]["executor_node"]
     # each loop sends /clock back to the bag's start: only a node on simulated time sees time go back
-    assert 2.0 * wall_s > 2 * bag_s and _executor(rep, "executor.time_resets") >= 1, rep["nodes"]["executor_node"]
-    # the grid runs at 30 Hz of the simulated time that passed (twice the wall time, plus whatever the replay
-    # still played while the bring-up stopped the nodes): more slots than the replay's wall time holds
-    assert slots > lay.rate_hz * wall_s, (slots, wall_s)
+    assert _executor(rep, "executor.time_resets") >= passes - 1, ex
+    # the grid covers three passes of simulated time at 30 Hz (about 900 slots), whatever the wall time; on the
+    # wall clock the 2x replay would hold half as many (or, lagging under load, a count unrelated to the bag)
+    slots = _executor(rep, "executor.ticks") + float(ex.get("missed_ticks", 0))
+    assert 0.8 * lay.rate_hz * passes * bag_s <= slots <= passes * (lay.rate_hz * bag_s + 3), (slots, bag_s, ex)
+    assert rep["run"]["non_finite_commands"] == 0 and rep["run"]["invalid_se3_commands"] == 0

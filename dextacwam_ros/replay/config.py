@@ -56,6 +56,7 @@ class ReplayConfig:
 
     rate: float = 1.0
     loop: bool = False
+    loops: int = 0  # with loop: stop after this many passes (0: until stopped)
     start_offset_s: float = 0.0
     topics: tuple[str, ...] = ()  # empty: every topic of the bag
     remap: Mapping[str, str] = field(default_factory=dict)
@@ -67,6 +68,8 @@ class ReplayConfig:
             raise ReplayConfigError(f"rate must be in (0, 1000], got {self.rate}")
         if self.start_offset_s < 0.0:
             raise ReplayConfigError(f"start_offset_s must be >= 0, got {self.start_offset_s}")
+        if self.loops < 0:
+            raise ReplayConfigError(f"loops must be >= 0, got {self.loops}")
 
     def select(self, bag_topics: Mapping[str, str]) -> dict[str, str]:
         """Input topic -> output topic for the topics to replay (validated against the bag)."""
@@ -91,6 +94,7 @@ class ReplayParams:
     bag: str = param("", "bag directory or .mcap/.db3 file (required)")
     rate: float = param(1.0, "playback speed factor")
     loop: bool = param(False, "restart at the end (stamps keep moving forward when restamping)")
+    loops: int = param(0, "with loop: stop after this many passes of the bag (0: until stopped)")
     start_offset_s: float = param(0.0, "skip this many seconds at the bag's start")
     topics: list[str] = param([""], "topics to replay (empty: all)")
     remap: list[str] = param([""], "remap rules '/from:=/to'")
@@ -111,6 +115,6 @@ class ReplayParams:
 
     def config(self) -> ReplayConfig:
         """The ROS-free replay configuration (validated)."""
-        return ReplayConfig(rate=self.rate, loop=self.loop, start_offset_s=self.start_offset_s,
+        return ReplayConfig(rate=self.rate, loop=self.loop, loops=self.loops, start_offset_s=self.start_offset_s,
                             topics=tuple(t for t in self.topics if t), remap=parse_remap(self.remap),
                             restamp=self.restamp, publish_clock=self.publish_clock)

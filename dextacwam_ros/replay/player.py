@@ -120,7 +120,7 @@ class Player:
                     continue
                 n += 1
                 yield loop, index[m.topic] - 1, m
-            if not self.cfg.loop or n == 0:
+            if not self.cfg.loop or n == 0 or (self.cfg.loops and loop + 1 >= self.cfg.loops):
                 return
             loop += 1
 
@@ -164,7 +164,8 @@ class Player:
         if self.cfg.restamp:
             return now
         t, loop = self.timeline.bag_ns(now)
-        if not self.cfg.loop and (loop > 0 or t > self._span_ns[1]):
+        last = 0 if not self.cfg.loop else self.cfg.loops - 1  # the last pass; -1: a loop without end
+        if last >= 0 and (loop > last or (loop == last and t > self._span_ns[1])):
             return self._span_ns[1]  # played out: the clock stays at the end instead of wrapping to the start
         return t
 
