@@ -70,15 +70,19 @@ def test_fuzzed_messages_into_every_node_are_counted_diagnosed_and_never_command
 
         # -- only bad input from here: the bag stops, the last chunk runs out, the executor holds --
         b.stop(names=["bag_replay"])
-        t_stop, t_stop_ns = time.monotonic(), probe.now_ns()
+        t_stop_ns = probe.now_ns()
+
+        # judged by the statuses' own stamps (this subscriber may take them in late, under load): a chunk plays
+        # its steps at their observation time, so none computed from the bag plays past its last stamp plus
+        # one chunk; a hold reported after that is the hold the fuzz must not move
+        played_out_ns = t_stop_ns + lay.chunk_len * lay.period_ns
 
         def quiet():
-            last_chunk = max([t_stop, *probe.chunks])
-            return (any(d.name == EXEC and d.level == ma.ERROR and d.t > last_chunk for d in probe.diag)
-                    and any(d.name == INFER and d.level == ma.STALE and d.t > last_chunk for d in probe.diag))
+            return (any(n == EXEC and lv == ma.ERROR and s > played_out_ns for s, n, lv, _ in probe.diag_stamped)
+                    and any(n == INFER and lv == ma.STALE and s > played_out_ns for s, n, lv, _ in probe.diag_stamped))
 
         probe.wait_for(quiet, 30, "executor holding and inference refusing stale input after the bag stopped")
-        t_bad, t_bad_ns = time.monotonic(), probe.now_ns()
+        t_bad, t_bad_ns = time.monotonic(), max(probe.now_ns(), played_out_ns)
         driver.settle(t_bad)
         keys = sorted({(c.node, c.counter) for t in targets for c in t.consumers})
         before = driver.totals(keys)
@@ -108,10 +112,14 @@ def test_fuzzed_messages_into_every_node_are_counted_diagnosed_and_never_command
         # subscriber's arrival times lag under load)
         with probe.lock:
             chunks_during = [s for s in probe.chunk_stamps if s > t_stop_ns]
-            held = [q for (_, q), s in zip(probe.commands, probe.command_stamps, strict=True) if t_bad_ns < s <= t_end_ns]
+            held_cmds = [(q, s) for (_, q), s in zip(probe.commands, probe.command_stamps, strict=True) if t_bad_ns < s <= t_end_ns]
+        held, held_stamps = [q for q, _ in held_cmds], [s for _, s in held_cmds]
         assert not chunks_during, f"{len(chunks_during)} chunks published while only fuzzed input arrived"
         assert len(held) >= 30, "the executor stopped publishing its hold"
-        assert all(np.array_equal(held[0], q) for q in held), "a command changed while only fuzzed input arrived"
+        changed = [(i, (s - t_bad_ns) / 1e6) for i, (q, s) in enumerate(zip(held, held_stamps, strict=True))
+                   if not np.array_equal(held[0], q)]
+        assert not changed, (f"a command changed while only fuzzed input arrived: {len(changed)} of {len(held)} "
+                           f"(index, ms after the hold was seen) {changed[:5]}; executor {probe.latency.get('executor_node')}")
         assert not b.dead(), [c.name for c in b.dead()]
 
         # -- good input again: chunks and commands from it; every node still alive and reporting --
@@ -123,8 +131,10 @@ def test_fuzzed_messages_into_every_node_are_counted_diagnosed_and_never_command
         # the five real-time nodes report while the stack runs again (the monitor reported after the fuzz,
         # above; at normal priority it may be starved while the stack and other load take both cores)
         driver.settle(time.monotonic(), nodes=[n for n in NODES if n != "monitor_node"])
-        after_q = _commands_sane(probe, t_resume, p, lay)
-        assert len({q.tobytes() for q in after_q}) > 1, "commands did not change after good input returned"
+        # the executor's OK and the chunks can reach this subscriber before the commands played from them do
+        probe.wait_for(lambda: len({q.tobytes() for t, q in probe.commands if t > t_resume}) > 1, 60,
+                       "commands changing after good input returned")
+        _commands_sane(probe, t_resume, p, lay)
         _commands_sane(probe, 0.0, p, lay)
         assert not b.dead(), [c.name for c in b.dead()]
     finally:

@@ -11,7 +11,7 @@ import sys
 
 import psutil
 import pytest
-from stack_harness import DEMO_BAG
+from stack_harness import DEMO_BAG, Probe
 from zenoh_harness import free_port, other_domain, ros_domain
 
 pytestmark = pytest.mark.timeout(400)
@@ -30,6 +30,12 @@ def _kill_tree(p: subprocess.Popen) -> None:
     p.kill()
 
 
+def _alive(*procs: subprocess.Popen) -> bool:
+    for p in procs:
+        assert p.poll() is None, f"{p.args[3:5]} exited with {p.returncode}: {p.communicate()[0][-3000:]}"
+    return True
+
+
 def test_split_halves_linked_only_by_zenoh_run_the_demo(tmp_path):
     port = free_port()
     base = [sys.executable, "-m", "dextacwam_ros.bringup"]
@@ -37,19 +43,27 @@ def test_split_halves_linked_only_by_zenoh_run_the_demo(tmp_path):
                       "--zenoh-connect", f"tcp/127.0.0.1:{port}"]
     robot_cmd = base + ["--split", "robot", "--domain-id", str(ros_domain()), "--log-dir", str(tmp_path / "robot"),
                         "--zenoh-listen", f"tcp/127.0.0.1:{port}", "--bag", str(DEMO_BAG), "--report", str(tmp_path / "report.json"),
-                 # 30 s of looped replay: the first chunks through two bridges take seconds on a loaded machine
-                 "--loop", "--duration", "30"]
+                        "--loop"]
     gpu = subprocess.Popen(gpu_cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    robot = subprocess.Popen(robot_cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    probe = Probe()  # on the robot's domain: the looped replay runs until chunks and commands were seen there
     try:
-        robot = subprocess.run(robot_cmd, check=False, capture_output=True, text=True, timeout=300)
+        # through two bridges on a loaded 2-core machine a chunk can arrive older than the executor's age limit
+        # (refused, counted): the replay runs until enough were played, not for a fixed time
+        probe.wait_for(lambda: _alive(robot, gpu) and len(probe.chunks) >= 3 and len(probe.commands) >= 60, 300,
+                       "chunks from the GPU side played on the robot side")
+        robot.send_signal(signal.SIGINT)
+        robot_out, robot_err = robot.communicate(timeout=60)
         gpu.send_signal(signal.SIGINT)
         gpu_out, _ = gpu.communicate(timeout=20)
     finally:
-        if gpu.poll() is None:
-            _kill_tree(gpu)
-    assert robot.returncode == 0, robot.stdout[-3000:] + robot.stderr[-2000:]
+        probe.close()
+        for p in (robot, gpu):
+            if p.poll() is None:
+                _kill_tree(p)
+    assert robot.returncode == 0, robot_out[-3000:] + robot_err[-2000:]
     assert gpu.returncode == 0 and "unclean exits" not in gpu_out, gpu_out[-3000:]
-    assert "inference node ready" in robot.stdout  # seen on the robot side's /diagnostics, through the bridges
+    assert "inference node ready" in robot_out  # seen on the robot side's /diagnostics, through the bridges
     report = json.loads((tmp_path / "report.json").read_text())
     run, nodes = report["run"], report["nodes"]
     assert run["chunks_received"] >= 3, run
