@@ -73,5 +73,9 @@ def test_split_halves_linked_only_by_zenoh_run_the_demo(tmp_path):
     assert float(gpu_bridge["/dextacwam/action_chunk.sent"]) >= float(robot_bridge["/dextacwam/action_chunk.received"])
     assert float(gpu_bridge["/dextacwam/tactile/left.received"]) > 0 and float(gpu_bridge["/joint_states.received"]) > 0
     assert robot_bridge["dropped_messages"] == "0" and gpu_bridge["dropped_messages"] == "0"
+    # bytes per direction, counted on both ends of the link (the split benchmark's bytes/s)
+    for side in (robot_bridge, gpu_bridge):
+        assert float(side["bytes_sent"]) > 0 and float(side["bytes_received"]) > 0, side
+    assert float(robot_bridge["wire_ms.chunk.count"]) >= 3 and float(gpu_bridge["wire_ms.image.count"]) > 0
     assert set(report["processes"]) >= {"zenoh_bridge", "executor_node", "camera_node", "tactile_node"}
     assert "inference_node" not in report["processes"]  # it ran on the other side

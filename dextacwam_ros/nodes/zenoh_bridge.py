@@ -89,6 +89,7 @@ class ZenohBridge(StackNode):
         pub.put(payload, attachment=_SENT_AT.pack(time.time_ns()))
         self.latency.record("ros_to_zenoh_ms", (time.perf_counter() - t0) * 1e3)
         self.latency.record("sent_kb", len(payload) / 1024)
+        self.latency.count("bytes_sent", len(payload))  # what crosses the link from this side, per direction
         self.latency.count(f"{r.topic}.sent")
 
     # -- Zenoh -> ROS (Zenoh threads queue, the worker publishes) --------------------------------
@@ -139,7 +140,10 @@ class ZenohBridge(StackNode):
             self.ros_pubs[key].publish(img)
         self.latency.record("zenoh_to_ros_ms", (time.perf_counter() - t_rx) * 1e3)
         if len(att) == _SENT_AT.size:  # a sender of this package: clocks synchronised, or the same host
-            self.latency.record("wire_ms", (time.time_ns() - _SENT_AT.unpack(att)[0]) / 1e6)
+            wire_ms = (time.time_ns() - _SENT_AT.unpack(att)[0]) / 1e6
+            self.latency.record("wire_ms", wire_ms)
+            self.latency.record(f"wire_ms.{r.qos.name}", wire_ms)  # per traffic class (image, state, chunk, ...)
+        self.latency.count("bytes_received", len(payload))
         self.latency.count(f"{r.topic}.received")
 
     # -- liveliness ------------------------------------------------------------------------------
