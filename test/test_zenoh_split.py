@@ -8,10 +8,11 @@ import json
 import signal
 import subprocess
 import sys
+import time
 
 import psutil
 import pytest
-from stack_harness import DEMO_BAG, Probe
+from stack_harness import DEMO_BAG
 from zenoh_harness import free_port, other_domain, ros_domain
 
 pytestmark = pytest.mark.timeout(400)
@@ -30,6 +31,18 @@ def _kill_tree(p: subprocess.Popen) -> None:
     p.kill()
 
 
+def _run_section(path) -> dict:
+    try:
+        return json.loads(path.read_text())["run"]  # written atomically (os.replace) by the monitor
+    except (FileNotFoundError, KeyError, json.JSONDecodeError):
+        return {}
+
+
+def _played(path) -> bool:
+    run = _run_section(path)
+    return run.get("chunks_received", 0) >= 3 and run.get("commands", 0) >= 30
+
+
 def _alive(*procs: subprocess.Popen) -> bool:
     for p in procs:
         assert p.poll() is None, f"{p.args[3:5]} exited with {p.returncode}: {p.communicate()[0][-3000:]}"
@@ -46,25 +59,28 @@ def test_split_halves_linked_only_by_zenoh_run_the_demo(tmp_path):
                         "--loop"]
     gpu = subprocess.Popen(gpu_cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     robot = subprocess.Popen(robot_cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    probe = Probe()  # on the robot's domain: the looped replay runs until chunks and commands were seen there
+    report_path = tmp_path / "report.json"
     try:
         # through two bridges on a loaded 2-core machine a chunk can arrive older than the executor's age limit
-        # (refused, counted): the replay runs until enough were played, not for a fixed time
-        probe.wait_for(lambda: _alive(robot, gpu) and len(probe.chunks) >= 3 and len(probe.commands) >= 60, 300,
-                       "chunks from the GPU side played on the robot side")
+        # (refused, counted), and the monitor (the lowest real-time priority) can fall behind: the replay runs
+        # until the monitor's report, rewritten every 2 s, shows chunks played, not for a fixed time
+        t0 = time.monotonic()
+        while not _played(report_path):
+            _alive(robot, gpu)
+            assert time.monotonic() - t0 < 300, f"no chunks played in 300 s: {_run_section(report_path)}"
+            time.sleep(0.5)
         robot.send_signal(signal.SIGINT)
         robot_out, robot_err = robot.communicate(timeout=60)
         gpu.send_signal(signal.SIGINT)
         gpu_out, _ = gpu.communicate(timeout=20)
     finally:
-        probe.close()
         for p in (robot, gpu):
             if p.poll() is None:
                 _kill_tree(p)
     assert robot.returncode == 0, robot_out[-3000:] + robot_err[-2000:]
     assert gpu.returncode == 0 and "unclean exits" not in gpu_out, gpu_out[-3000:]
     assert "inference node ready" in robot_out  # seen on the robot side's /diagnostics, through the bridges
-    report = json.loads((tmp_path / "report.json").read_text())
+    report = json.loads(report_path.read_text())
     run, nodes = report["run"], report["nodes"]
     assert run["chunks_received"] >= 3, run
     assert run["commands"] >= 30 and run["non_finite_commands"] == 0, run
