@@ -1,11 +1,7 @@
-"""Evaluation outputs: report.json (NaN written as null), a markdown summary and PNG figures.
-
-Figures use matplotlib when it is importable and OpenCV otherwise (matplotlib is not a dependency; OpenCV is).
-"""
+"""Evaluation outputs: report.json (NaN written as null), a markdown summary and PNG figures (matplotlib)."""
 
 from __future__ import annotations
 
-import itertools
 import json
 import math
 import os
@@ -13,13 +9,9 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 
 from dextacwam_ros.eval.metrics import horizon_windows, window_label
-
-# BGR colours for the OpenCV fallback, in series order.
-_COLOURS = ((180, 119, 31), (14, 127, 255), (44, 160, 44), (40, 39, 214), (189, 103, 148), (75, 86, 140))
 
 
 def jsonable(x: Any) -> Any:
@@ -48,103 +40,34 @@ def write_json(path: Path, doc: Mapping[str, Any]) -> None:
 
 
 # ---- figures -------------------------------------------------------------------------------------------------
-def _have_matplotlib() -> bool:
-    try:
-        import matplotlib  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
-def _nice_ticks(lo: float, hi: float, n: int = 5) -> list[float]:
-    if not (math.isfinite(lo) and math.isfinite(hi)) or hi <= lo:
-        hi = lo + 1.0
-    raw = (hi - lo) / max(n - 1, 1)
-    mag = 10 ** math.floor(math.log10(raw))
-    step = min((m * mag for m in (1, 2, 2.5, 5, 10) if m * mag >= raw), default=raw)
-    start = math.floor(lo / step) * step
-    ticks, v = [], start
-    while True:  # up to the first tick at or above hi, so the axis covers every value
-        ticks.append(round(v, 10))
-        if v >= hi - 1e-9 * step:
-            return ticks
-        v += step
-
-
-def line_plot_cv2(
+def line_plot(
     path: Path,
     series: Mapping[str, Sequence[float]],
     title: str,
     xlabel: str,
     ylabel: str,
-    size: tuple[int, int] = (900, 560),
+    x: Sequence[float] | Mapping[str, Sequence[float]] | None = None,
+    vlines: Mapping[str, float] | None = None,
 ) -> None:
-    """A line chart drawn with OpenCV: axes, ticks, labels, legend; NaN points leave gaps."""
-    w, h = size
-    img = np.full((h, w, 3), 255, np.uint8)
-    left, right, top, bottom = 90, 200, 50, 60
-    pw, ph = w - left - right, h - top - bottom
-    vals = np.concatenate([np.asarray(v, float) for v in series.values()]) if series else np.zeros(1)
-    fin = vals[np.isfinite(vals)]
-    y0, y1 = (float(fin.min()), float(fin.max())) if fin.size else (0.0, 1.0)
-    y0 = min(y0, 0.0)
-    yt = _nice_ticks(y0, y1 if y1 > y0 else y0 + 1.0)
-    y0, y1 = yt[0], yt[-1]
-    n = max((len(v) for v in series.values()), default=1)
-    xt = _nice_ticks(0, max(n - 1, 1))
+    """Write a line chart (matplotlib, Agg). x: one x axis for every series, or one per series name (default:
+    the sample index); NaN points leave gaps. vlines: labelled vertical dashed lines (e.g. the end of a warm-up)."""
+    import matplotlib
 
-    def px(i: float, y: float) -> tuple[int, int]:
-        return (int(left + pw * i / max(n - 1, 1)), int(top + ph * (1 - (y - y0) / max(y1 - y0, 1e-12))))
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
 
-    font = cv2.FONT_HERSHEY_SIMPLEX
-    cv2.rectangle(img, (left, top), (left + pw, top + ph), (0, 0, 0), 1)
-    for y in yt:
-        p = px(0, y)
-        cv2.line(img, (left, p[1]), (left + pw, p[1]), (225, 225, 225), 1)
-        cv2.putText(img, f"{y:.3g}", (8, p[1] + 5), font, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
-    for x in xt:
-        if x <= n - 1:
-            p = px(x, y0)
-            cv2.line(img, (p[0], top + ph), (p[0], top + ph + 5), (0, 0, 0), 1)
-            cv2.putText(img, f"{x:g}", (p[0] - 8, top + ph + 22), font, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
-    cv2.putText(img, title, (left, 30), font, 0.6, (0, 0, 0), 1, cv2.LINE_AA)
-    cv2.putText(img, xlabel, (left + pw // 2 - 60, h - 15), font, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
-    cv2.putText(img, ylabel, (8, top - 12), font, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
-    for k, (name, ys) in enumerate(series.items()):
-        col = _COLOURS[k % len(_COLOURS)]
-        pts = [px(i, y) if math.isfinite(y) else None for i, y in enumerate(np.asarray(ys, float))]
-        for a, b in itertools.pairwise(pts):
-            if a is not None and b is not None:
-                cv2.line(img, a, b, col, 2, cv2.LINE_AA)
-        if len(pts) == 1 and pts[0] is not None:
-            cv2.circle(img, pts[0], 3, col, -1)
-        ly = top + 20 + 22 * k
-        cv2.line(img, (left + pw + 15, ly - 4), (left + pw + 40, ly - 4), col, 2)
-        cv2.putText(img, name[:18], (left + pw + 46, ly), font, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
-    if not cv2.imwrite(str(path), img):
-        raise OSError(f"{path}: OpenCV could not write the figure")
-
-
-def line_plot(path: Path, series: Mapping[str, Sequence[float]], title: str, xlabel: str, ylabel: str) -> str:
-    """Write a line chart (matplotlib if installed, else OpenCV); returns the backend used."""
-    if _have_matplotlib():
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        fig, ax = plt.subplots(figsize=(9, 5.6), dpi=100)
-        for name, ys in series.items():
-            ax.plot(np.arange(len(ys)), np.asarray(ys, float), label=name)
-        ax.set(title=title, xlabel=xlabel, ylabel=ylabel)
-        ax.grid(alpha=0.3)
-        ax.legend()
-        fig.tight_layout()
-        fig.savefig(path)
-        plt.close(fig)
-        return "matplotlib"
-    line_plot_cv2(path, series, title, xlabel, ylabel)
-    return "opencv"
+    fig, ax = plt.subplots(figsize=(9, 5.6), dpi=100)
+    for name, ys in series.items():
+        xs = x.get(name) if isinstance(x, Mapping) else x
+        ax.plot(np.arange(len(ys)) if xs is None else np.asarray(xs, float), np.asarray(ys, float), label=name)
+    for k, (label, xv) in enumerate((vlines or {}).items()):
+        ax.axvline(xv, color=f"C{len(series) + k}", linestyle="--", linewidth=1, label=label)
+    ax.set(title=title, xlabel=xlabel, ylabel=ylabel)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
 
 
 def action_figures(out: Path, methods: Mapping[str, Mapping[str, Any]], hands: Sequence[str]) -> dict[str, str]:

@@ -1,0 +1,84 @@
+"""The soak benchmark's ROS-free figures (benchmarks/bench_soak.py): growth, trend, counters, idle ticks, jitter windows."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from benchmarks.bench_soak import bounded, counter_checks, idle_after, newest, proc_name, rss_growth, trend, window_p99s
+
+
+def test_proc_name_from_the_module():
+    assert proc_name(["/v/bin/python", "-m", "dextacwam_ros.nodes.executor_node", "--ros-args", "-r", "x"]) == "executor_node"
+    assert proc_name(["/v/bin/python", "-m", "dextacwam_ros.bringup", "--bag", "b"]) == "bringup"
+    assert proc_name(["/v/bin/python", "-m", "benchmarks.bench_soak", "--observe", "o.jsonl"]) == "observer"
+    assert proc_name(["/usr/bin/ros2-daemon", "-m"]) == "ros2-daemon"  # -m without a module after it
+
+
+def test_rss_growth_compares_the_windows_medians():
+    t = np.arange(0, 601, 1.0)
+    rss = np.where(t < 60, 500.0, 100.0) + np.where(t > 540, 6.0, 0.0)  # warm-up spike left out, +6 % at the end
+    g = rss_growth(t, rss, warmup_s=60)
+    assert g["window_s"] == 60 and g["warm_mib"] == 100.0 and g["end_mib"] == 106.0
+    assert g["growth_pct"] == pytest.approx(6.0)
+    assert rss_growth(t, np.full_like(t, 100.0), 60)["growth_pct"] == 0.0
+
+
+def test_rss_growth_shrinks_the_window_on_a_short_run():
+    t = np.arange(0, 91, 1.0)
+    rss = 100.0 + np.where(t > 60, 10.0, 0.0)
+    g = rss_growth(t, rss, warmup_s=30)  # 60 s after warm-up: two 30 s windows, not one 60 s window twice
+    assert g["window_s"] == 30 and g["growth_pct"] == pytest.approx(10.0)
+
+
+def test_trend_first_and_last_window():
+    t = np.arange(0, 600, 0.5)
+    v = 500 + t  # a latency that grows: a queue
+    first, last, w = trend(t, v, warmup_s=60)
+    assert w == 120 and first == pytest.approx(620, abs=1) and last == pytest.approx(1039.5, abs=1)
+    assert not bounded(first, last) and bounded(first, first * 1.05) and bounded(1.0, 5.5)  # 5 ms floor
+    assert all(math.isnan(x) for x in trend([], [], 60)[:2])
+
+
+def _snap(t, idle, warm=0.0, count=None, p99=None):
+    s = {"t": t, "executor.idle_ticks": float(idle), "executor.idle_ticks_warmup": float(warm)}
+    if count is not None:
+        s.update({"tick_jitter_ms.count": float(count), "tick_jitter_ms.p99": p99})
+    return s
+
+
+def test_idle_after_counts_only_after_the_warm_up():
+    snaps = [_snap(10, 0, 5), _snap(59, 2, 7), _snap(61, 3, 7), _snap(300, 3, 7), _snap(599, 5, 7)]
+    assert idle_after(snaps, 60) == 2
+    assert idle_after(snaps[:3], 60) is None  # one snapshot after warm-up: nothing to difference
+    final = {"executor.idle_ticks": "9", "executor.idle_ticks_warmup": "8"}  # the report's values are strings
+    assert idle_after(snaps[:3], 60, final) == 7  # 9 + 8 at the end less 3 + 7 at t = 61
+
+
+def test_window_p99s_takes_non_overlapping_windows_after_warm_up():
+    snaps = [_snap(t, 0, count=30 * t, p99=float(t)) for t in np.arange(0, 100, 0.5)]  # 30 ticks/s, p99 = t
+    p99s, covered = window_p99s(snaps, warmup_s=20, window=300)  # a 300-tick window every 10 s from t = 20
+    assert p99s == [30.0, 40.0, 50.0, 60.0, 70.0, 80.0, 90.0] and covered == 1.0
+    gappy = [s for s in snaps if not 40 <= s["t"] < 55]  # snapshots lost for 15 s: the window after 30 spans 25 s
+    p99s, covered = window_p99s(gappy, warmup_s=20, window=300)
+    assert p99s == [30.0, 55.0, 65.0, 75.0, 85.0, 95.0] and covered == pytest.approx(6 * 300 / (30 * (95 - 20)))
+
+
+def test_counter_checks_find_a_missing_command():
+    topics = {"hand": "/h", "chunk": "/c", "ee:left": "/l", "ee:right": "/r"}
+    run = {"commands": 100, "chunks_received": 10, "recorded_messages": 330}
+    ok = counter_checks({"/h": 100, "/c": 10, "/l": 100, "/r": 100, "/lat": 20}, run, topics, published=110, tol=30)
+    assert [r[3] for r in ok] == [True] * 6
+    bad = counter_checks({"/h": 99, "/c": 10, "/l": 100, "/r": 100, "/lat": 20}, run, topics, published=140, tol=30)
+    assert [r[3] for r in bad] == [False, True, False, True, True, False]  # one lost command; 41 more published than recorded
+    assert not counter_checks({"/h": 100, "/c": 10, "/l": 100, "/r": 100, "/lat": 20}, run, topics, None, 30)[-1][3]
+
+
+def test_newest_takes_the_snapshot_with_the_larger_count():
+    report = {"executor.ticks": "900", "executor.idle_ticks": "3", "switch_policy": "blend"}  # the report's: strings
+    observer = {"t": 12.0, "kind": "executor_node", "executor.ticks": 960.0, "executor.idle_ticks": 4.0}
+    assert newest("executor_node", report, observer) == {"executor.ticks": 960.0, "executor.idle_ticks": 4.0}
+    assert newest("executor_node", report, None) == {"executor.ticks": 900.0, "executor.idle_ticks": 3.0}
+    assert newest("inference_node", {"obs_to_chunk_ms.p50": "5"}) == {}  # no count: not a snapshot to compare
