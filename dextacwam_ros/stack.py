@@ -111,6 +111,7 @@ def console_scripts() -> list[str]:
         "dextacwam-train = dextacwam_ros.train.cli:main",
         "dextacwam-train-recipe = dextacwam_ros.train.recipe:main",
         "dextacwam-eval = dextacwam_ros.eval.cli:main",
+        "dextacwam-sim-record = dextacwam_ros.sim.record:main",
     ]
     return entries
 
