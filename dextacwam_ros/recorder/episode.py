@@ -21,8 +21,8 @@ from dextacwam_ros.recorder.scenario import Episode, EpisodeParams, FrameState, 
 GENERATOR_VERSION = "1"
 DEFAULT_START_NS = 1_765_584_000 * 1_000_000_000  # fixed epoch so that episodes are reproducible
 # Receive delay (ns) of each stream after its header stamp, as a recorder would log it; plus seeded jitter.
-_LOG_DELAY_NS = {"camera": 9_000_000, "tactile": 6_000_000, "state": 1_500_000, "command": 500_000, "wrench": 2_000_000}
-_JITTER_NS = 1_500_000
+LOG_DELAY_NS = {"camera": 9_000_000, "tactile": 6_000_000, "state": 1_500_000, "command": 500_000, "wrench": 2_000_000}
+JITTER_NS = 1_500_000
 
 
 @dataclass(frozen=True)
@@ -78,7 +78,7 @@ def joint_positions(lay: Layout, st: FrameState) -> np.ndarray:
     )
 
 
-def _wrench_msg(ts: Any, w6: np.ndarray, stamp_ns: int, frame_id: str) -> Any:
+def wrench_msg(ts: Any, w6: np.ndarray, stamp_ns: int, frame_id: str) -> Any:
     T = ts.types
     V = T["geometry_msgs/msg/Vector3"]
     wr = T["geometry_msgs/msg/Wrench"](force=V(x=float(w6[0]), y=float(w6[1]), z=float(w6[2])),
@@ -136,7 +136,7 @@ def make_episode_bag(
             out: list[tuple[int, str, Any]] = []
 
             def emit(topic: str, msg: Any, kind: str) -> None:
-                delay = _LOG_DELAY_NS[kind] + int(jitter.integers(0, _JITTER_NS))
+                delay = LOG_DELAY_NS[kind] + int(jitter.integers(0, JITTER_NS))
                 out.append((t_ns + delay, topic, msg))  # noqa: B023 - called only within this frame's iteration
 
             # cameras
@@ -157,7 +157,7 @@ def make_episode_bag(
                     emit(tactile_compressed_topic(topic), ma.array_to_compressed(img, "png", t_ns, fid, types=ts), "tactile")
                 else:
                     emit(topic, ma.array_to_image(img, "mono8", t_ns, fid, types=ts), "tactile")
-                emit(lay.topic("fingertip_wrench", hand=h, finger=f), _wrench_msg(ts, fingertip_wrench(ct), t_ns, fid), "wrench")
+                emit(lay.topic("fingertip_wrench", hand=h, finger=f), wrench_msg(ts, fingertip_wrench(ct), t_ns, fid), "wrench")
             # proprioception and demonstration commands
             q = joint_positions(lay, st)
             dq = np.zeros_like(q) if prev_q is None else (q - prev_q) * lay.rate_hz

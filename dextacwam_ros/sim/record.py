@@ -37,12 +37,12 @@ import msg_adapters as ma
 from dextacwam_ros.bagio import BagError, BagWriter
 from dextacwam_ros.layout import Layout, load_layout
 from dextacwam_ros.recorder.episode import (
-    _JITTER_NS,
-    _LOG_DELAY_NS,
     DEFAULT_START_NS,
-    _wrench_msg,
+    JITTER_NS,
+    LOG_DELAY_NS,
     episode_topics,
     tactile_compressed_topic,
+    wrench_msg,
 )
 
 GENERATOR = "dextacwam_ros.sim.record"
@@ -199,7 +199,7 @@ def _write_frame(w: BagWriter, ts: Any, lay: Layout, obs: Any, T_cmd: dict[str, 
     out: list[tuple[int, str, Any]] = []
 
     def emit(topic: str, msg: Any, kind: str) -> None:
-        out.append((t_ns + _LOG_DELAY_NS[kind] + int(jitter.integers(0, _JITTER_NS)), topic, msg))
+        out.append((t_ns + LOG_DELAY_NS[kind] + int(jitter.integers(0, JITTER_NS)), topic, msg))
 
     for v in lay.cameras:
         rgb = obs.cameras[v]
@@ -216,7 +216,7 @@ def _write_frame(w: BagWriter, ts: Any, lay: Layout, obs: Any, T_cmd: dict[str, 
             emit(tactile_compressed_topic(topic), ma.array_to_compressed(img, "png", t_ns, fid, types=ts), "tactile")
         else:
             emit(topic, ma.array_to_image(img, "mono8", t_ns, fid, types=ts), "tactile")
-        emit(lay.topic("fingertip_wrench", hand=h, finger=f), _wrench_msg(ts, obs.wrenches[(h, f)], t_ns, fid), "wrench")
+        emit(lay.topic("fingertip_wrench", hand=h, finger=f), wrench_msg(ts, obs.wrenches[(h, f)], t_ns, fid), "wrench")
     emit(lay.topic("joint_states"),
          ma.vector_to_joint_state(names_all, obs.position, t_ns, obs.velocity, obs.effort, types=ts), "state")
     for h in lay.hands:
