@@ -52,15 +52,15 @@ CONTACT_PHASE = (f"windows whose anchor frame lies within one chunk (54 frames) 
                  f"fingertip force |F| rising above {CONTACT_FORCE_N} N after {FREE_FRAMES} frames below it (recorded "
                  "wrench); reported for either hand and per hand (the receiving hand's onset is the one only touch shows)")
 MSE_DEF = "dextacwam-eval's normalised action MSE over the chunk (action blocks, state echo excluded)"
-# Why vision_only does not train yet: what zero tactile views need, found in the code (not guessed).
-VISION_ONLY_GAP = """Vision-only needs zero tactile views, which the code does not have yet: `ModelConfig.tactile_mode` accepts
-only `compressed` (2 hand views) or `uncompressed` (10), so `num_tactile_views` >= 2 (`model/config.py`); the stage-1
-tactile encoder has nothing to train (`train/recipe.py` runs it unconditionally); both latent builders always encode
-the fingertips and stack the per-hand latents, which fails on an empty list (`train/stages.py::window_latents`,
-`eval/rollout.py::window_latents`); and the stack's inference node refuses to predict without fresh tactile latents
-(`ObservationIncomplete("tactile_latent", "STALE")`). The action expert's K/V
-norm already skips the tactile segment when it is empty (`kv_rms_split`). A `tactile_mode: none` (0 tactile views,
-stage 1 skipped, empty tactile latents) would let this recipe's `vision_only` variant run unchanged."""
+# What the vision_only variant is (the code it runs, not guessed).
+VISION_ONLY_NOTE = """`vision_only` (`tactile_mode: none`): the same model with an empty tactile segment: no gray->RGB adapter,
+no compressor and no tactile view rows (`model/dextacwam.py`), so the world model and the action expert run over
+the head camera alone, and the action expert's K/V norm is Eq. 4's visual half over every token (`kv_rms_split`).
+The recipe skips stage 1, which has nothing to train (`recipe_report.json`, `steps.stage1`: skipped, with the
+reason), and trains stage 0 on the same camera and fingertip frames with the same seeds, so every variant encodes
+the camera with the same VAE; its latent windows and evaluation observations read no fingertip frame. Deployed, the
+inference node takes the observation time from the camera frames and asks the compressor for nothing; tactile
+latents sent to it are refused."""
 OBSERVED_NOTE = """`tactile_conditioning` (`dit.tactile_future_input: observed`): the tactile future slots are clean inputs at
 timestep 0, never noised and never in the loss (`DexTacWAM.noised_latents`, `world_model_loss`), so touch reaches
 the action expert through the DiT's hidden states but the world model does not predict it. Its stage 2 trains on
@@ -68,14 +68,16 @@ the action expert through the DiT's hidden states but the world model does not p
 frame repeated (`clean_deploy`)."""
 # What the full-budget command costs, estimated from measured parts (the doc says so; replaced by the run's own
 # wall time once it has run).
-ESTIMATE = """Estimated time on the 2-core CPU, unloaded: about 100 min. Training: ~37 min per variant (the shipped
-tiny_head recipe, `runs/tiny_head/recipe_report.json`: 2208 s), the second variant ~3 min less (it reuses the
-episodes and dataset), so ~71 min for the two variants the config accepts. Evaluation: per variant 224 windows (8
-episodes, anchors every 9 frames) plus ~96 contact-phase windows scored again (2 onsets x 6 anchors per episode),
-at <= 2.5 s each (the shipped model's dextacwam-eval took 265 s for 56 windows with world-model rollout, tactile
-metrics and an untrained baseline, all skipped here), ~13 min per variant. vision_only, once supported, adds
-~50 min. The micro pipeline check (`test/test_recorder_ablation.py`: 2 + 1 episodes of 3 s, 2 steps per stage,
-2 variants) took 90 CPU-s (80 s user + 10 s system)."""
+ESTIMATE = """Estimated time on the 2-core CPU, unloaded: about 100 min for `full` and `tactile_conditioning`, at most
+~47 min more for `vision_only`. Training: ~37 min per variant (the shipped tiny_head recipe,
+`runs/tiny_head/recipe_report.json`: 2208 s), ~3 min less for each variant after the first (they reuse the episodes
+and dataset). `vision_only` skips stage 1 (302 s of that recipe, docs/benchmarks.md "Training") and the tactile
+encoding of the latent cache, and its world model attends over 1 view instead of 3, so its ~34 min is an upper
+bound (not measured). Evaluation: per variant 224 windows (8 episodes, anchors every 9 frames) plus ~96
+contact-phase windows scored again (2 onsets x 6 anchors per episode), at <= 2.5 s each (the shipped model's
+dextacwam-eval took 265 s for 56 windows with world-model rollout, tactile metrics and an untrained baseline, all
+skipped here), ~13 min per variant. The micro pipeline check (`test/test_recorder_ablation.py`: 2 + 1 episodes
+of 3 s, 2 steps per stage, 3 variants) took 70 CPU-s (58 s user + 11 s system)."""
 
 log = logging.getLogger("benchmarks.ablation")
 
@@ -317,8 +319,8 @@ def section_text(rep: dict[str, Any]) -> str:
     lines += ["", "Paper's expected direction (contact-phase MSE), as measured:", ""]
     lines += [f"- {t}: {v}" for t, v in rep["targets"].items()]
     lines += ["", OBSERVED_NOTE]
-    if any(e["status"] != "trained" for n, e in rep["variants"].items() if n == "vision_only"):
-        lines += ["", VISION_ONLY_GAP]
+    if "vision_only" in rep["variants"]:
+        lines += ["", VISION_ONLY_NOTE]
     return "\n".join(lines)
 
 
@@ -352,7 +354,7 @@ def plan_text(recipe_path: Path) -> str:
             ok = f"no: {exc}"
         lines.append(f"| {name} | `{json.dumps(ov or {})}` | {ok} |")
     lines += ["", "Expected direction (paper), to be reported as measured: " + "; ".join(TARGETS) + ".", "",
-              ESTIMATE, "", OBSERVED_NOTE, "", VISION_ONLY_GAP]
+              ESTIMATE, "", OBSERVED_NOTE, "", VISION_ONLY_NOTE]
     return "\n".join(lines)
 
 

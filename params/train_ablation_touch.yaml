@@ -16,7 +16,7 @@ ablation:
   variants:
     full: {}                                              # the world model co-denoises (predicts) touch
     tactile_conditioning: {dit: {tactile_future_input: observed}}  # touch reaches the action expert, is not predicted
-    vision_only: {tactile_mode: none}                     # no tactile views (the config has no such mode yet)
+    vision_only: {tactile_mode: none}                     # no tactile views: cameras only, no stage 1
   # Held-out episodes (seeds disjoint from training) and the evaluation: anchors every `stride` frames, the
   # deployed initial action noise scale (params/stack.yaml).
   eval: {count: 8, duration_s: 10.0, seed0: 20000, task: handover_touch, stride: 9, noise_scale: 0.0}

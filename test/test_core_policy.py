@@ -199,3 +199,59 @@ def test_hand_latents_travel_as_one_image() -> None:
     np.testing.assert_array_equal(ma.image_to_hand_latents(msg, 2, 6), z)
     with pytest.raises(ma.ImageFormatError, match="not 5 hands"):
         ma.image_to_hand_latents(msg, 5, 6)
+
+
+# ---- vision-only (tactile_mode none): no latents to wait for, a tactile input refused -------------------------
+def test_vision_only_assembly_takes_the_camera_stamp_and_still_refuses_stale_or_missing_inputs() -> None:
+    a = ObservationAssembler(LAY, ObservationParams(), tactile=False)
+    t = 5_000 * P
+    with pytest.raises(ObservationIncomplete, match="tactile_latent: NOT_USED"):
+        a.push_latents(t, np.zeros((2, 128, 6, 6, 8), np.float32), recv_ns=t)
+    with pytest.raises(ObservationIncomplete, match="camera/head: WAITING"):  # nothing yet, within input_wait_s
+        a.assemble(request_ns=t, now_ns=t + 10 * MS)
+    with pytest.raises(ObservationIncomplete, match="camera/head: NO_DATA"):
+        a.assemble(request_ns=t, now_ns=t + 200 * MS)
+    _feed(a, t)
+    obs = a.assemble(request_ns=t + 5 * MS, now_ns=t + 10 * MS)  # no compressor round trip: at once
+    assert obs.t_obs == t and obs.latents is None and len(obs.frames) == 1 and obs.latents_recv_ns == t + 10 * MS
+    # the same frames never make two observations: wait for a newer one, then refuse naming the camera
+    with pytest.raises(ObservationIncomplete, match="camera/head: WAITING"):
+        a.assemble(request_ns=t + 20 * MS, now_ns=t + 30 * MS)
+    with pytest.raises(ObservationIncomplete, match="camera/head: NO_NEW_FRAME"):
+        a.assemble(request_ns=t + 20 * MS, now_ns=t + 200 * MS)
+    # a camera frame without its joint state: waited for, then refused as with touch
+    a.push_frame("head", t + 2 * P, np.zeros((*LAY.image_hw, 3), np.uint8))  # 2 periods > sync_tol_s after the joints
+    with pytest.raises(ObservationIncomplete, match="joint_states: WAITING"):
+        a.assemble(request_ns=t + 2 * P, now_ns=t + 2 * P + 10 * MS)
+    with pytest.raises(ObservationIncomplete) as e:
+        a.assemble(request_ns=t + 2 * P, now_ns=t + 2 * P + 200 * MS)
+    assert (e.value.stream, e.value.reason) == ("joint_states", "NOT_SYNCHRONISED")
+    # a camera stream that stopped: STALE, every time it is asked
+    _feed(a, t + 3 * P)
+    for _ in range(2):
+        with pytest.raises(ObservationIncomplete, match="observation: STALE"):
+            a.assemble(request_ns=t + 900 * MS, now_ns=t + 1000 * MS)
+
+
+def test_vision_only_policy_infers_without_latents_and_refuses_them(tmp_path) -> None:
+    import yaml
+
+    from dextacwam_ros.model import load_model_config
+    from dextacwam_ros.model.errors import ObservationError
+    from dextacwam_ros.policy.chunk_policy import ChunkPolicy, PolicyParams
+    from dextacwam_ros.policy.observation import RawObservation
+
+    cfg_path = tmp_path / "model_micro_vision_only.yaml"
+    cfg_path.write_text(yaml.safe_dump(load_model_config("micro").replace(tactile_mode="none").to_dict()))
+    pol = ChunkPolicy(LAY, PolicyParams(num_steps=2, warmup_runs=1),
+                      ModelSource(model_config=str(cfg_path), checkpoint="none", dtype="float32"), ["head"])
+    assert not pol.has_tactile and pol.model.compressor is None
+    assert len(pol.warm_up()) == 1
+    T = {h: np.eye(4) for h in LAY.hands}
+    raw = RawObservation(10 * P, None, [np.zeros((*LAY.image_hw, 3), np.uint8)], np.zeros(len(LAY.all_joint_names)),
+                         T, 10 * P)
+    out = pol.infer(raw, 10 * P)
+    assert out.chunk.rel_T.shape[0] == LAY.chunk_len and np.isfinite(out.chunk.hand_targets).all()
+    raw.latents = np.zeros((2, 128, 6, 6, 8), np.float32)
+    with pytest.raises(ObservationError, match="no tactile views"):
+        pol.infer(raw, 11 * P)

@@ -229,3 +229,28 @@ def test_untrained_baseline_differs_from_checkpoint_only_in_trained_parts(setup)
     assert any(not torch.equal(sd_m[k], sd_u[k]) for k in sd_m if k.startswith("world_model."))
     with torch.no_grad():
         assert math.isfinite(float(sum(p.sum() for p in u.parameters())))
+
+
+def test_vision_only_checkpoint_is_evaluated_and_its_tactile_metrics_are_not_applicable(setup, tmp_path):
+    base, ds, _ = setup
+    cfg = load_model_config("micro").replace(tactile_mode="none")
+    ck = tmp_path / "vision_only.safetensors"
+    save_checkpoint(ck, build_model(cfg, seed=3), NormStats.from_arrays(DatasetStore(ds).stats.norm_arrays()))
+    out = tmp_path / "out"
+    argv = ["--checkpoint", str(ck), "--dataset", str(ds), "--out", str(out), "--num-steps", "2", "--threads", "1",
+            "--world-model", "--tactile", "--no-figures"]
+    assert main(argv) == 0
+    rep = _strict_json(out / "report.json")
+    na = rep["meta"]["not_applicable"]
+    assert set(na) == {"tactile_encoder", "world_model.latent.tactile", "world_model.contact_flow_space"}
+    assert all("no tactile views (tactile_mode 'none')" in why for why in na.values())
+    assert "tactile_encoder" not in rep and set(rep["world_model"]["latent"]) == {"camera"}
+    assert "contact_flow_space" not in rep["world_model"]
+    assert set(rep["actions"]) == {"model", "untrained", "hold_last", "mid_range"}
+    assert all(math.isfinite(s["overall"]["mse"]) for s in rep["actions"].values())
+    assert "not applicable: the model has no tactile views" in (out / "summary.md").read_text()
+    # the evaluation observation is the deployment input: cameras only, an empty tactile segment
+    model = load_checkpoint(ck)[0]
+    ep = DatasetStore(ds).episode("ep_00001")
+    lat = window_latents(model, ep, ep.window(0), ["head"], with_future=True)
+    assert lat.tactile_obs.shape[0] == 0 and lat.clean(true_future=True).shape[0] == 1

@@ -1,8 +1,9 @@
 """The touch ablation runner end to end on the micro config: 2 + 1 tiny handover_touch episodes, 2 steps a stage.
 
-Checks the pipeline, not the figures: every variant the model accepts is trained and scored on the held-out
-episodes with finite overall and contact-phase errors; the runner's own window scoring reproduces dextacwam-eval's
-overall MSE; a variant the config refuses is reported with the config's error, never silently dropped.
+Checks the pipeline, not the figures: every variant (full, tactile_conditioning, vision_only) is trained and scored
+on the held-out episodes with finite overall and contact-phase errors; vision_only trains without stage 1; the
+runner's own window scoring reproduces dextacwam-eval's overall MSE; a variant the config refuses is reported with
+the config's error, never silently dropped.
 """
 
 from __future__ import annotations
@@ -62,9 +63,7 @@ def test_ablation_runs_end_to_end_on_micro(tmp_path):
     assert ablation.main(["--recipe", str(path), "--run-dir", str(run_dir)]) == 0
     rep = json.loads((run_dir / "ablation_report.json").read_text())
     assert list(rep["variants"]) == ["full", "tactile_conditioning", "vision_only"]
-    vo = rep["variants"]["vision_only"]
-    assert vo["status"] == "not supported" and "tactile_mode" in vo["reason"]
-    for name in ("full", "tactile_conditioning"):
+    for name in ("full", "tactile_conditioning", "vision_only"):
         e = rep["variants"][name]
         assert e["status"] == "trained" and e["windows"] > 0
         assert math.isfinite(e["overall"]["mse"])
@@ -73,7 +72,12 @@ def test_ablation_runs_end_to_end_on_micro(tmp_path):
         cfg = yaml.safe_load((run_dir / name / "model.yaml").read_text())
         assert cfg["name"] == f"micro_{name}"
     assert yaml.safe_load((run_dir / "tactile_conditioning" / "model.yaml").read_text())["dit"]["tactile_future_input"] == "observed"
-    assert (run_dir / "tactile_conditioning" / "dataset").resolve() == (run_dir / "full" / "dataset").resolve()
+    assert yaml.safe_load((run_dir / "vision_only" / "model.yaml").read_text())["tactile_mode"] == "none"
+    for name in ("tactile_conditioning", "vision_only"):
+        assert (run_dir / name / "dataset").resolve() == (run_dir / "full" / "dataset").resolve()
+    steps = json.loads((run_dir / "vision_only" / "recipe_report.json").read_text())["steps"]
+    assert steps["stage1"]["skipped"] and "tactile_mode 'none'" in steps["stage1"]["reason"]
+    assert "wall_s" in steps["stage2"] and "wall_s" in steps["stage3"]
     # the runner's window scoring is dextacwam-eval's: on every evaluated window it gives eval's overall MSE
     e = rep["variants"]["full"]
     ev = json.loads((run_dir / "eval" / "full" / "report.json").read_text())
@@ -81,4 +85,18 @@ def test_ablation_runs_end_to_end_on_micro(tmp_path):
     mine = ablation.score_windows(e["checkpoint"], run_dir / "eval" / "dataset", anchors, 2, 0.0)
     assert mine["overall"]["mse"] == pytest.approx(ev["actions"]["model"]["overall"]["mse"], rel=1e-9)
     text = ablation.section_text(rep)
-    assert "| full |" in text and "not supported" in text and ablation.TARGETS[0] in text
+    assert "| vision_only |" in text and "not supported" not in text and ablation.TARGETS[0] in text
+    assert ablation.VISION_ONLY_NOTE in text
+    assert not rep["targets"][ablation.TARGETS[0]].startswith("not measured: vision_only")
+
+
+def test_plan_says_which_variants_the_model_config_accepts(tmp_path):
+    recipe = yaml.safe_load((ablation.ROOT / "params" / "train_ablation_touch.yaml").read_text())
+    recipe["ablation"]["variants"]["touch_only"] = {"tactile_mode": "touch"}
+    path = tmp_path / "recipe.yaml"
+    path.write_text(yaml.safe_dump(recipe, sort_keys=False))
+    rows = {line.split(" | ")[0].strip("| "): line for line in ablation.plan_text(path).splitlines()
+            if line.startswith("| ") and "`" in line}
+    for name in ("full", "tactile_conditioning", "vision_only"):
+        assert rows[name].endswith("| yes |"), rows[name]
+    assert "| no: tactile_mode='touch'; expected one of ['compressed', 'uncompressed', 'none']" in rows["touch_only"]

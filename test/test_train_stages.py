@@ -19,8 +19,9 @@ from dextacwam_ros.model import build_model, load_checkpoint, load_model_config
 from dextacwam_ros.train import stages as st
 from dextacwam_ros.train.engine import StageSpec, run_stage
 from dextacwam_ros.train.errors import TrainConfigError
+from dextacwam_ros.train.metrics import read_metrics
 from dextacwam_ros.train.optim import OptimConfig
-from dextacwam_ros.train.recipe import generate_episodes, run_recipe
+from dextacwam_ros.train.recipe import STAGE1_SKIPPED, generate_episodes, run_recipe
 
 RECIPE = {
     "model": "micro",
@@ -120,6 +121,44 @@ def test_stage_batches_have_the_layout_shapes(recipe_run) -> None:
     assert w["clean"].shape == (3, cfg.num_views, cfg.latent_channels, cfg.t_lat, h, ww)
     assert w["actions"].shape == (3, cfg.action_chunk, cfg.action_dim) and w["state_token"].shape == (3, cfg.action_dim)
     assert torch.isfinite(w["clean"]).all() and torch.isfinite(w["actions"]).all()
+
+
+@pytest.fixture(scope="module")
+def vision_only_run(recipe_run, tmp_path_factory) -> tuple[Path, dict]:
+    """The same recipe with tactile_mode none, on the visuo-tactile run's bags and dataset (as the ablation runs it)."""
+    root, _ = recipe_run
+    vo = tmp_path_factory.mktemp("vision_only")
+    cfg_path = vo / "model_micro_vision_only.yaml"
+    cfg_path.write_text(yaml.safe_dump(load_model_config("micro").replace(tactile_mode="none").to_dict()))
+    (vo / "run").mkdir()
+    for d in ("bags", "dataset"):
+        (vo / "run" / d).symlink_to((root / "run" / d).resolve(), target_is_directory=True)
+    path = vo / "recipe.yaml"
+    path.write_text(yaml.safe_dump({**RECIPE, "model": str(cfg_path)}))
+    return vo, run_recipe(path, vo / "run", vo / "model.safetensors", workers=1)
+
+
+def test_vision_only_recipe_skips_stage1_and_trains_stages_2_and_3(recipe_run, vision_only_run) -> None:
+    vo, report = vision_only_run
+    run = vo / "run"
+    assert report["steps"]["stage1"] == {"skipped": True, "reason": STAGE1_SKIPPED}
+    assert not (run / "stage1").exists()
+    for k in (0, 2, 3):
+        assert (run / f"stage{k}" / "latest.json").is_file()
+        rows = read_metrics(run / f"stage{k}" / "metrics.jsonl")
+        assert rows and all(np.isfinite(r["losses"]["total"]) for r in rows)
+    assert all(np.isfinite(v) for v in report["val_losses"].values()) and np.isfinite(report["total_wall_s"])
+    cfg = load_model_config(RECIPE["model"]).replace(tactile_mode="none")
+    w = st.LatentWindows(run / "latents" / "train.safetensors").batch(np.random.default_rng(0), 2, "clean_deploy")
+    assert w["clean"].shape == (2, 1, cfg.latent_channels, cfg.t_lat, *cfg.latent_hw)  # the camera view alone
+    model, stats, _ = load_checkpoint(vo / "model.safetensors")  # the shipped file, reloaded
+    assert model.cfg.tactile_mode == "none" and model.compressor is None and model.gray_to_rgb is None
+    assert stats is not None and not any(k.startswith(("compressor.", "gray_to_rgb.")) for k in model.state_dict())
+    # stage 0 saw the same frames with the same seeds: the cameras are encoded by the visuo-tactile run's VAE
+    root, _ = recipe_run
+    full = load_checkpoint(root / "model.safetensors")[0].state_dict()
+    vae = {k: v for k, v in model.state_dict().items() if k.startswith("vae.")}
+    assert vae and all(torch.equal(v, full[k]) for k, v in vae.items())
 
 
 def test_episode_seeds_must_not_reuse_the_demo_seed(tmp_path) -> None:

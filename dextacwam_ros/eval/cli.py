@@ -16,7 +16,9 @@ hold_last / mid_range baselines, scored by `metrics.action_step_errors` against 
 --world-model adds the world-model rollout (latent cosine / NMSE vs copy-last on camera and tactile futures,
 contact precision / recall / F1 of the predicted tactile futures through the post-fusion flow head, PSNR / SSIM
 of the decoded camera futures, paired per episode against copy-last). --tactile adds the stage-1 contact
-recall @1 / @9 (pre- and post-fusion flow heads) and retention. Writes report.json, summary.md and PNG figures.
+recall @1 / @9 (pre- and post-fusion flow heads) and retention. A vision-only checkpoint (tactile_mode "none")
+has none of the tactile figures: they are listed in meta.not_applicable (metric -> reason) and in the notes,
+never computed. Writes report.json, summary.md and PNG figures.
 """
 
 from __future__ import annotations
@@ -195,7 +197,7 @@ def _world_model_window(
     mem = inp.cpu()[:, :, :tm]
     copy = torch.from_numpy(M.copy_last_latents(mem.numpy(), cfg.t_future)).float()
     groups = {"camera": slice(0, vv)}
-    if cfg.dit.tactile_future_input == "noise":
+    if cfg.has_tactile and cfg.dit.tactile_future_input == "noise":
         groups["tactile"] = slice(vv, cfg.num_views)
     for g, sl in groups.items():
         acc["latent"][g].add(fut[sl].numpy(), true[sl].numpy(), copy[sl].numpy(), ep.id)
@@ -294,6 +296,9 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
             "no-contact reference; div in native px per grid cell)"
         )
     flow_stats = (store.stats["tactile_flow"].mean, store.stats["tactile_flow"].std) if has_flow else None
+    # metrics that do not exist for this model (vision-only: every tactile one), each with the reason
+    not_applicable: dict[str, str] = {}
+    no_touch = "not applicable: the model has no tactile views (tactile_mode 'none')"
     wm_acc: dict[str, Any] | None = None
     if args.world_model:
         wm_acc = {
@@ -301,7 +306,11 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
             "flow_stats": flow_stats,
             "video": {k: {"psnr": [], "ssim": [], "episode": [], "view": []} for k in ("model", "copy_last")},
         }
-        if has_flow and cfg.tactile_mode == "compressed" and cfg.dit.tactile_future_input == "noise":
+        if not cfg.has_tactile:
+            wm_acc["contact"] = None
+            not_applicable.update({"world_model.latent.tactile": no_touch, "world_model.contact_flow_space": no_touch})
+            notes.append(f"world-model tactile latents and contact metrics: {no_touch}")
+        elif has_flow and cfg.tactile_mode == "compressed" and cfg.dit.tactile_future_input == "noise":
             wm_acc["contact"] = {
                 k: M.ContactCounts(lay.n_fingers_total) for k in ("model", "copy_last", "true_latent_decode")
             }
@@ -327,7 +336,10 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
             )
     tac_acc: dict[Any, Any] | None = None
     if args.tactile:
-        if has_flow and cfg.tactile_mode == "compressed":
+        if not cfg.has_tactile:
+            not_applicable["tactile_encoder"] = no_touch
+            notes.append(f"stage-1 contact recall and retention (--tactile): {no_touch}")
+        elif has_flow and cfg.tactile_mode == "compressed":
             tac_acc = {
                 T: {"pre": M.ContactCounts(cfg.fingers_per_hand), "post": M.ContactCounts(cfg.fingers_per_hand)}
                 for T in (1, 9)
@@ -415,6 +427,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
                 "where": "dextacwam_ros/eval/metrics.py module docstring",
             },
             "notes": notes,
+            "not_applicable": not_applicable,
         },
         "actions": {k: a.summary() for k, a in acc.items()},
     }

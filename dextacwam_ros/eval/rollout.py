@@ -32,7 +32,8 @@ scalar (mean, std) of params/norm_stats_default.yaml, as the compressor node and
 (`train.stages.hand_pose_scale`) do. Cameras: `--cameras`, else the layout's first num_visual_views cameras
 (the training stages' rule). The tactile future slots go through the full 9-frame encode of the repeated frame
 (`encode_tactile_future`); the compressor node and the stage-3 cache copy the single-frame latent instead,
-which the node uses only after checking it equals this encode on the loaded weights.
+which the node uses only after checking it equals this encode on the loaded weights. A vision-only model
+(tactile_mode "none") reads no fingertip frame: its tactile segment is empty ([0, C, T_lat, h, w]).
 """
 
 from __future__ import annotations
@@ -190,7 +191,7 @@ class WindowLatents:
     """Latents of one window. visual_future / tactile_true are None unless asked for (with_future)."""
 
     visual_memory: torch.Tensor  # [V_v, C, T_mem, h, w]
-    tactile_obs: torch.Tensor  # [V_t, C, T_lat, h, w]: memory + current frame repeated (deployment input)
+    tactile_obs: torch.Tensor  # [V_t, C, T_lat, h, w]: memory + current frame repeated (deployment input); V_t may be 0
     visual_future: torch.Tensor | None = None  # [V_v, C, T_fut, h, w]: the true 9 future frames as one clip
     tactile_true: torch.Tensor | None = None  # [V_t, C, T_lat, h, w]: memory + the true future clip
 
@@ -246,6 +247,13 @@ def window_latents(
     frames = np.concatenate([ep.camera(v, w.memory) for v in cameras])  # [V*n_mem, H, W, 3]
     z = model.encode_visual(torch.from_numpy(frames))  # [V*n_mem, C, 1, h, w]
     visual_memory = z[:, :, 0].reshape(len(cameras), nm, *z.shape[1:2], *z.shape[3:]).permute(0, 2, 1, 3, 4)
+    visual_future = None
+    if with_future:
+        clips = np.stack([ep.camera(v, w.future) for v in cameras])  # [V, 9, H, W, 3]
+        visual_future = encode_visual_clip(model, clips)
+    if not cfg.has_tactile:  # vision-only: the empty tactile segment, no fingertip frame is read
+        none = visual_memory.new_zeros(0, cfg.latent_channels, cfg.t_lat, *cfg.latent_hw)
+        return WindowLatents(visual_memory.float(), none, visual_future, none if with_future else None)
     tac_mem = ep.tactile(w.memory)  # [n_mem, 10, H, W]
     tac_now = ep.tactile(int(w.anchor))  # [10, H, W]
     tac_fut = ep.tactile(w.future) if with_future else None  # [9, 10, H, W]
@@ -276,10 +284,6 @@ def window_latents(
     else:  # uncompressed: one view per fingertip, hands in layout order
         tactile_obs = torch.cat(per_hand_obs)
         tactile_true = torch.cat([t for t in per_hand_true if t is not None]) if with_future else None
-    visual_future = None
-    if with_future:
-        clips = np.stack([ep.camera(v, w.future) for v in cameras])  # [V, 9, H, W, 3]
-        visual_future = encode_visual_clip(model, clips)
     return WindowLatents(visual_memory.float(), tactile_obs.float(), visual_future, tactile_true)
 
 

@@ -28,12 +28,16 @@ KVCache = list[tuple[torch.Tensor, torch.Tensor]]  # per block: K, V as [B, head
 def kv_rms_split(x: torch.Tensor, n_visual: int, eps: float) -> torch.Tensor:
     """Eq. 4: [RMS_v(x[:, :V_v L]) || RMS_tau(x[:, V_v L:])], parameter-free RMSNorm over features.
 
-    As upstream, the norm runs only when both segments exist (0 < n_visual < S).
+    n_visual = 0 means no visual segment is given: as upstream (called without n_view_visual), no norm. An empty
+    tactile segment (n_visual = S, tactile_mode "none") is Eq. 4 without its tactile half: RMS_v over every token,
+    so a vision-only model keeps the visual K/V norm of the visuo-tactile one.
     """
-    if not 0 < n_visual < x.shape[1]:
+    if n_visual <= 0:
         return x
     d = x.shape[-1]
     vis = F.rms_norm(x[:, :n_visual], (d,), eps=eps)
+    if n_visual >= x.shape[1]:
+        return vis
     tac = F.rms_norm(x[:, n_visual:], (d,), eps=eps)
     return torch.cat([vis, tac], dim=1)
 

@@ -148,6 +148,11 @@ def _open(p: Path, config: ModelConfig | None) -> tuple[Any, dict[str, str], Mod
     return fh, meta, cfg.replace(vae={"path": None})  # the weights come from this file
 
 
+def checkpoint_config(path: str | Path) -> ModelConfig:
+    """The config embedded in a checkpoint (validated), without reading any tensor."""
+    return _open(Path(path), None)[2]
+
+
 def _stats(p: Path, fh: Any, meta: dict[str, str]) -> NormStats | None:
     if meta.get("has_norm_stats") != "1":
         return None
@@ -191,7 +196,8 @@ def load_checkpoint(
 
     `config`, when given, is the config the caller expects: structural differences are refused.
     `skip`: sub-modules this process never runs (e.g. ("compressor", "vae.decoder") in the inference
-    node); their tensors are not read and they are replaced by NotLoaded, which holds no weights.
+    node); their tensors are not read and they are replaced by NotLoaded, which holds no weights. A skipped
+    part the config does not build (None, e.g. the compressor of tactile_mode "none") stays None.
     """
     p = Path(path)
     fh, meta, cfg = _open(p, config)
@@ -201,6 +207,8 @@ def load_checkpoint(
     for name in skip:
         parent, _, leaf = name.rpartition(".")
         holder = model.get_submodule(parent) if parent else model
+        if leaf in vars(holder) and getattr(holder, leaf) is None:
+            continue  # a part this config does not build (the compressor of a vision-only model): nothing to skip
         if not isinstance(getattr(holder, leaf, None), nn.Module):
             raise CheckpointError(f"skip: {name!r} is not a sub-module of the model")
         setattr(holder, leaf, NotLoaded(name))

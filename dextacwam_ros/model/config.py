@@ -27,6 +27,10 @@ COMPRESSOR_VARIANTS: dict[str, dict[str, Any]] = {
 }
 
 
+# tactile_mode -> what the world model's tactile views are (ModelConfig.num_tactile_views)
+TACTILE_MODES = ("compressed", "uncompressed", "none")
+
+
 @dataclass(frozen=True)
 class VAEConfig:
     """LTX-Video VAE (diffusers AutoencoderKLLTXVideo) constructor fields, or a local weights path."""
@@ -135,7 +139,9 @@ class ModelConfig:
     memory_frames: int = 4
     video_chunk_frames: int = 9
     num_visual_views: int = 3
-    tactile_mode: str = "compressed"  # "compressed": 2 hand views; "uncompressed": 10 fingertip views
+    # "compressed": 2 hand views; "uncompressed": 10 fingertip views; "none": 0 tactile views (vision-only: no
+    # gray->RGB adapter and no compressor are built, the `compressor` section and `tactile_adapter` are unused)
+    tactile_mode: str = "compressed"
     tactile_adapter: str = "shared"  # gray->RGB 1x1 conv: "shared" (authors: one conv) or "per_finger" (one per slot)
     vae: VAEConfig = field(default_factory=VAEConfig)
     compressor: CompressorConfig = field(default_factory=CompressorConfig)
@@ -191,7 +197,16 @@ class ModelConfig:
 
     @property
     def num_tactile_views(self) -> int:
-        return self.num_hands if self.tactile_mode == "compressed" else self.num_hands * self.fingers_per_hand
+        """Tactile views of the world model: 2 hands (compressed), 10 fingertips (uncompressed) or 0 (none)."""
+        per_mode = {"compressed": self.num_hands, "uncompressed": self.num_hands * self.fingers_per_hand, "none": 0}
+        if self.tactile_mode not in per_mode:
+            raise ModelConfigError(f"tactile_mode={self.tactile_mode!r}; expected one of {list(TACTILE_MODES)}")
+        return per_mode[self.tactile_mode]
+
+    @property
+    def has_tactile(self) -> bool:
+        """False for a vision-only model (tactile_mode "none"): no tactile input, adapter, compressor or stage 1."""
+        return self.num_tactile_views > 0
 
     @property
     def num_views(self) -> int:
@@ -285,8 +300,8 @@ def validate_config(cfg: ModelConfig) -> None:
         raise ModelConfigError(
             f"compressor.variant={cfg.compressor.variant!r}; expected one of {sorted(COMPRESSOR_VARIANTS)}"
         )
-    if cfg.tactile_mode not in ("compressed", "uncompressed"):
-        raise ModelConfigError(f"tactile_mode={cfg.tactile_mode!r}; expected 'compressed' or 'uncompressed'")
+    if cfg.tactile_mode not in TACTILE_MODES:
+        raise ModelConfigError(f"tactile_mode={cfg.tactile_mode!r}; expected one of {list(TACTILE_MODES)}")
     if cfg.tactile_adapter not in ("per_finger", "shared"):
         raise ModelConfigError(f"tactile_adapter={cfg.tactile_adapter!r}; expected 'per_finger' or 'shared'")
     if cfg.dit.task_source not in ("learned", "text"):
@@ -297,6 +312,9 @@ def validate_config(cfg: ModelConfig) -> None:
         raise ModelConfigError(
             f"dit.tactile_future_input={cfg.dit.tactile_future_input!r}; expected 'noise' or 'observed'"
         )
+    if cfg.dit.tactile_future_input == "observed" and not cfg.has_tactile:
+        raise ModelConfigError("dit.tactile_future_input='observed' needs tactile views; tactile_mode='none' has none "
+                               "(set it to 'noise')")
     h, w = cfg.image_hw
     s = cfg.spatial_compression
     if h % s or w % s:

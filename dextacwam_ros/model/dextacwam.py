@@ -1,4 +1,9 @@
-"""DexTacWAM: tactile encoder + compressor, visuo-tactile world model and action expert in one module."""
+"""DexTacWAM: tactile encoder + compressor, visuo-tactile world model and action expert in one module.
+
+A vision-only config (tactile_mode "none") builds the same model with an empty tactile segment: no gray->RGB
+adapter and no compressor (`gray_to_rgb` and `compressor` are None, so the state dict has no tactile keys), the
+world model and the action expert over the camera views alone, and every tactile method refuses its input.
+"""
 
 from __future__ import annotations
 
@@ -14,20 +19,32 @@ from dextacwam_ros.model.vae import GrayToRGB, build_vae, encode_mode
 from dextacwam_ros.model.world_model import VisuoTactileWorldModel
 
 
+def require_tactile(model: nn.Module, name: str) -> None:
+    """Refuse a tactile input given to a vision-only model (tactile_mode "none"), naming the input."""
+    if not model.cfg.has_tactile:
+        raise ObservationError(f"{name}: this model has no tactile views (tactile_mode 'none'); it takes no tactile "
+                               "input")
+
+
 def _to_unit(x_u8: torch.Tensor, device: torch.device, dtype: torch.dtype) -> torch.Tensor:
     """uint8 [0, 255] -> float [-1, 1] (x / 127.5 - 1)."""
     return x_u8.to(device=device, dtype=dtype) / 127.5 - 1.0
 
 
 class DexTacWAM(nn.Module):
-    """The full model; sub-modules: vae (frozen), gray_to_rgb, compressor, world_model, action_expert."""
+    """The full model; sub-modules: vae (frozen), gray_to_rgb, compressor, world_model, action_expert.
+
+    gray_to_rgb and compressor are None in a vision-only config (tactile_mode "none")."""
 
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
         self.cfg = cfg
         self.vae, self.vae_source = build_vae(cfg)
-        self.gray_to_rgb = GrayToRGB(cfg.fingers_per_hand, per_finger=cfg.tactile_adapter == "per_finger")
-        self.compressor = TactileCompressor.from_config(cfg)
+        self.gray_to_rgb: GrayToRGB | None = None
+        self.compressor: TactileCompressor | None = None
+        if cfg.has_tactile:
+            self.gray_to_rgb = GrayToRGB(cfg.fingers_per_hand, per_finger=cfg.tactile_adapter == "per_finger")
+            self.compressor = TactileCompressor.from_config(cfg)
         self.world_model = VisuoTactileWorldModel(cfg)
         self.action_expert = ActionExpert(cfg)
 
@@ -43,15 +60,19 @@ class DexTacWAM(nn.Module):
 
     @property
     def vae_dtype(self) -> torch.dtype:
-        return self.gray_to_rgb.conv.weight.dtype
+        if self.gray_to_rgb is not None:
+            return self.gray_to_rgb.conv.weight.dtype
+        return next(self.vae.encoder.parameters()).dtype
 
     def set_compute_dtype(self, dtype: torch.dtype, vae_dtype: torch.dtype | None = None) -> DexTacWAM:
         """Cast compressor, world model and action expert to dtype; the VAE (+ adapter) to vae_dtype."""
         for part in (self.compressor, self.world_model, self.action_expert):
-            part.to(dtype)
+            if part is not None:
+                part.to(dtype)
         if vae_dtype is not None:
             self.vae.to(vae_dtype)
-            self.gray_to_rgb.to(vae_dtype)
+            if self.gray_to_rgb is not None:
+                self.gray_to_rgb.to(vae_dtype)
         return self
 
     def train(self, mode: bool = True) -> DexTacWAM:
@@ -75,6 +96,7 @@ class DexTacWAM(nn.Module):
         frames_per_pass: at most this many frames per VAE encoder pass (None: all at once). The
         encoder's full-resolution activations scale with it; on a CPU, smaller passes are slower
         (one frame per pass: 2x the time of one hand's five frames at once on the tiny config)."""
+        require_tactile(self, "fing_u8")
         hh, ww = self.cfg.image_hw
         nf = self.cfg.fingers_per_hand
         fing_u8 = as_uint8_tensor("fing_u8", fing_u8, (-1, nf, hh, ww))
@@ -89,6 +111,7 @@ class DexTacWAM(nn.Module):
     def encode_tactile_future(self, fing_u8: torch.Tensor, fingers_per_pass: int | None = None) -> torch.Tensor:
         """Gray uint8 [5, H, W] -> [5, C, 2, h, w]: the current frame repeated 9x, encoded as ONE clip
         per finger (fingers_per_pass: at most this many fingers' clips per VAE pass; None: all)."""
+        require_tactile(self, "fing_u8")
         hh, ww = self.cfg.image_hw
         nf = self.cfg.fingers_per_hand
         fing_u8 = as_uint8_tensor("fing_u8", fing_u8, (nf, hh, ww))
@@ -104,6 +127,7 @@ class DexTacWAM(nn.Module):
         Returns [N, 5, C, T', h, w] (T = 1 -> 1 slot, T = 9 -> 2 slots); gradients reach gray_to_rgb
         through the frozen encoder.
         """
+        require_tactile(self, "gray")
         n, nf, t, hh, ww = gray.shape
         x = gray.to(self.device, self.vae_dtype).permute(0, 2, 1, 3, 4).reshape(n * t, nf, hh, ww)
         rgb = self.gray_to_rgb(x).view(n, t, nf, 3, hh, ww).permute(0, 2, 3, 1, 4, 5)
@@ -114,6 +138,7 @@ class DexTacWAM(nn.Module):
     @torch.no_grad()
     def compress(self, hand: int, finger_latents: torch.Tensor, hand_pose: torch.Tensor | None) -> torch.Tensor:
         """Five finger latents [5, C, T, h, w] + z-scored hand pose [T, 22] or [22] -> hand latent [C, T, h, w]."""
+        require_tactile(self, "finger_latents")
         cfg = self.cfg
         if hand not in range(cfg.num_hands):
             raise ObservationError(f"hand: {hand!r}; expected 0 (left) .. {cfg.num_hands - 1}")
@@ -182,7 +207,9 @@ class DexTacWAM(nn.Module):
         return latents, ts
 
     def observation_latents(self, visual_memory: torch.Tensor, tactile: torch.Tensor) -> torch.Tensor:
-        """[B, V_v, C, T_mem, h, w] + [B, V_t, C, T_lat, h, w] -> clean [B, V, C, T_lat, h, w] (visual future 0)."""
+        """[B, V_v, C, T_mem, h, w] + [B, V_t, C, T_lat, h, w] -> clean [B, V, C, T_lat, h, w] (visual future 0).
+
+        V_t = 0 (vision-only): tactile is the empty [B, 0, C, T_lat, h, w] segment and V = V_v."""
         b, vv, c, _, h, w = visual_memory.shape
         pad = visual_memory.new_zeros(b, vv, c, self.cfg.t_future, h, w)
         return torch.cat([torch.cat([visual_memory, pad], dim=3), tactile], dim=1)

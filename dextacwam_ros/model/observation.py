@@ -51,7 +51,9 @@ class Observation:
     """Latent memory of the visual views, compressed (or per-finger) tactile latents, state, task."""
 
     visual: Any  # [V_v, C, T_mem, h, w] float; the last memory slot is the current frame
-    tactile: Any  # [V_t, C, T_lat, h, w] float; V_t = 2 hands (or 10 fingertips when uncompressed)
+    # [V_t, C, T_lat, h, w] float; V_t = 2 hands (or 10 fingertips when uncompressed). A vision-only model
+    # (tactile_mode "none", V_t = 0) takes None or an empty [0, C, T_lat, h, w] and refuses any tactile latent.
+    tactile: Any
     state: Any  # [action_dim] state token in the action layout (core.preprocess.state_token_row), normalised
     task: Any = 0  # int task id, or a precomputed text embedding [L_txt, caption_channels]
 
@@ -60,7 +62,7 @@ class Observation:
         c = cfg.latent_channels
         h, w = cfg.latent_hw
         visual = as_float_tensor("visual", self.visual, (cfg.num_visual_views, c, cfg.memory_frames, h, w))
-        tactile = as_float_tensor("tactile", self.tactile, (cfg.num_tactile_views, c, cfg.t_lat, h, w))
+        tactile = self._tactile(cfg)
         state = as_float_tensor("state", self.state, (cfg.action_dim,))
         task = self.task
         if isinstance(task, (bool, np.bool_)):
@@ -81,3 +83,18 @@ class Observation:
             except ObservationError as exc:
                 raise ObservationError(f"{exc} (text embedding [L_txt, {cfg.dit.caption_channels}])") from None
         return Observation(visual=visual, tactile=tactile, state=state, task=task)
+
+    def _tactile(self, cfg: ModelConfig) -> torch.Tensor:
+        """The tactile latents as a tensor; for a vision-only model the empty segment [0, C, T_lat, h, w]."""
+        h, w = cfg.latent_hw
+        shape = (cfg.num_tactile_views, cfg.latent_channels, cfg.t_lat, h, w)
+        if not cfg.has_tactile:
+            t = self.tactile
+            if t is None:
+                return torch.zeros(shape)
+            n = len(t) if isinstance(t, (torch.Tensor, np.ndarray)) and len(t.shape) else None
+            if n != 0:  # a tactile input given to a model that has no tactile views is refused, never dropped
+                got = list(t.shape) if isinstance(t, (torch.Tensor, np.ndarray)) else type(t).__name__
+                raise ObservationError(f"tactile: {got}; this model has no tactile views (tactile_mode 'none'): "
+                                       "expected None (or an empty [0, ...] tensor)")
+        return as_float_tensor("tactile", self.tactile, shape)

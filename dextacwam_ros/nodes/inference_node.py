@@ -5,6 +5,11 @@ the RequestGate (policy.gate) whether to request latents from the compressor; th
 the observation at the latents' stamp, calls ChunkPolicy.infer (policy.chunk_policy) and publishes
 the chunk: relative EE poses (MultiDOFJointTrajectory), hand targets (JointTrajectory) and
 predicted fingertip forces (Float32MultiArray), all stamped with the observation time.
+
+With a vision-only model (tactile_mode "none") the node asks the compressor for nothing: a due request is
+answered from the newest camera frames (ObservationAssembler with tactile=False), and tactile latents that
+arrive anyway are refused (counted as tactile_latent.rejected_no_tactile_views, health input/tactile_latent
+ERROR). Camera, joint-state and pose checks are the same as with touch.
 """
 
 from __future__ import annotations
@@ -29,7 +34,7 @@ from dextacwam_ros.nodes.runner import run_node
 from dextacwam_ros.policy.chunk_policy import PolicyParams, load_task  # noqa: F401 - load_task: public here too
 from dextacwam_ros.policy.gate import GateParams, RequestGate
 from dextacwam_ros.policy.loading import ModelSource
-from dextacwam_ros.policy.observation import WAITING, ObservationAssembler, ObservationParams
+from dextacwam_ros.policy.observation import NOT_USED, WAITING, ObservationAssembler, ObservationParams
 
 
 class InferenceNode(StackNode):
@@ -90,6 +95,9 @@ class InferenceNode(StackNode):
         if not self.ready or not self.stamp_ok(msg.header.stamp, self.layout.topic("tactile_latent"), "tactile_latent",
                                                "input/tactile_latent"):
             return
+        if not self.policy.has_tactile:  # vision-only: a tactile input is refused, never used or dropped unseen
+            return self._bad("tactile_latent", ObservationIncomplete(
+                "tactile_latent", NOT_USED, "the model has no tactile views (tactile_mode 'none')"), "rejected_no_tactile_views")
         try:
             cfg = self.policy.cfg
             z = ma.image_to_hand_latents(msg, len(self.layout.hands), int(cfg.t_lat), "tactile_latent")
@@ -132,9 +140,13 @@ class InferenceNode(StackNode):
         decision = self.gate.decide(now)
         if decision == "timeout":
             self.latency.count("latent_request_timeouts")
-            self._refuse(ObservationIncomplete("tactile_latent", "STALE",
-                                               f"no latents {self.gate_params.latent_timeout_s:.1f} s after the request"))
+            stream, what = ("tactile_latent", "latents") if self.policy.has_tactile else ("observation", "observation")
+            self._refuse(ObservationIncomplete(stream, "STALE",
+                                               f"no {what} {self.gate_params.latent_timeout_s:.1f} s after the request"))
         elif decision == "request":
+            if not self.policy.has_tactile:  # vision-only: no latents to ask for, the worker takes the cameras now
+                self._wake.set()
+                return
             req = Header()
             req.stamp.sec, req.stamp.nanosec = divmod(now, 1_000_000_000)
             self.pub_request.publish(req)
@@ -152,6 +164,7 @@ class InferenceNode(StackNode):
                 self.latency.record("warmup_chunk_ms", ms)
             if self._stop.is_set():
                 return
+            self.inputs.tactile = self.policy.has_tactile  # before the first request (ready)
         except Exception as exc:  # noqa: BLE001 - reported, node stays up and says why
             self.set_health("model", ma.ERROR, f"failed to load: {exc}")
             self.get_logger().error(f"model load failed: {exc!r}")
@@ -197,7 +210,7 @@ class InferenceNode(StackNode):
         self.pub_forces.publish(ma.float_array_to_msg(c.forces.astype(np.float32), ["step", "finger", "wrench"]))
         pub = self.now_ns()
         self.gate.finished(c.t0_ns, pub)
-        obs_to_chunk, request_to_latents = (pub - obs.t_obs) / 1e6, (obs.latents_recv_ns - request_ns) / 1e6
+        obs_to_chunk = (pub - obs.t_obs) / 1e6
         self.scheduler.record_chunk(c.t0_ns, pub)  # counts chunks_late: the previous chunk had run out
         if out.rtc is not None:
             self.latency.count(f"rtc.{out.rtc.reason}")
@@ -206,13 +219,16 @@ class InferenceNode(StackNode):
                 self.latency.record("rtc.prefix_err_rms", out.rtc.prefix_err_rms)
                 if out.rtc.d_raw > out.rtc.d:
                     self.latency.count("rtc.delay_clipped")
-        for name, v in (("obs_to_chunk_ms", obs_to_chunk), ("request_to_chunk_ms", (pub - request_ns) / 1e6),
-                        ("model_compute_ms", out.compute_ms), ("visual_encode_ms", out.timings_ms["visual_encode"]),
-                        ("world_model_ms", out.timings_ms["world_model"]), ("action_steps_ms", out.timings_ms["action_steps"]),
-                        ("request_to_latents_ms", request_to_latents),
-                        ("tactile_to_latent_ms", (obs.latents_recv_ns - obs.t_obs) / 1e6),
-                        # after the latents arrived and not model compute: wake-up, assembly, conversion, publishing
-                        ("non_model_after_latents_ms", (pub - obs.latents_recv_ns) / 1e6 - out.compute_ms)):
+        values = [("obs_to_chunk_ms", obs_to_chunk), ("request_to_chunk_ms", (pub - request_ns) / 1e6),
+                  ("model_compute_ms", out.compute_ms), ("visual_encode_ms", out.timings_ms["visual_encode"]),
+                  ("world_model_ms", out.timings_ms["world_model"]), ("action_steps_ms", out.timings_ms["action_steps"]),
+                  # after the latents arrived (vision-only: the observation was assembled) and not model compute:
+                  # wake-up, assembly, conversion, publishing
+                  ("non_model_after_latents_ms", (pub - obs.latents_recv_ns) / 1e6 - out.compute_ms)]
+        if obs.latents is not None:  # the compressor's share (a vision-only model has none)
+            values += [("request_to_latents_ms", (obs.latents_recv_ns - request_ns) / 1e6),
+                       ("tactile_to_latent_ms", (obs.latents_recv_ns - obs.t_obs) / 1e6)]
+        for name, v in values:
             self.latency.record(name, v)
         self.latency.count("chunks_published")
         self.set_health("inference", ma.OK, f"chunk {c.chunk_id}: obs->chunk {obs_to_chunk:.0f} ms")

@@ -6,7 +6,9 @@ tactile encodings); the chunk predictor runs one world-model pass and the cached
 normalised actions are clipped to +-action_clip (counted), denormalised and decoded into a Chunk
 (relative EE poses, hand targets, forces). With switch_policy rtc the action steps are guided towards
 the previous chunk's still-to-execute prefix (core.rtc.PrefixGuide, model.rtc_sampler.rtc_predict),
-with the delay d from the measured latency the caller passes. ROS-free; the inference node only wires it.
+with the delay d from the measured latency the caller passes. A vision-only model (tactile_mode "none")
+takes observations without tactile latents (RawObservation.latents None); one given latents refuses them.
+ROS-free; the inference node only wires it.
 """
 
 from __future__ import annotations
@@ -102,6 +104,11 @@ class ChunkPolicy:
         self.guide = PrefixGuide(layout, self.rtc_params, self.stats.normalize_chunk, target_clip=self.p.action_clip)
         self.chunks = 0
 
+    @property
+    def has_tactile(self) -> bool:
+        """False for a vision-only model (tactile_mode "none"): observations carry no tactile latents."""
+        return bool(self.cfg.has_tactile)
+
     def warm_up(self, stop: Any = None) -> list[float]:
         """warmup_runs predictions on blank inputs (the first calls allocate); their times in ms."""
         import torch
@@ -118,7 +125,7 @@ class ChunkPolicy:
             t0 = time.perf_counter()
             z = self.model.encode_visual(frames)
             obs = Observation(visual=z.repeat(1, 1, self.cfg.memory_frames, 1, 1),
-                              tactile=torch.zeros(len(self.layout.hands), c, t_lat, lh, lw),
+                              tactile=torch.zeros(self.cfg.num_tactile_views, c, t_lat, lh, lw) if self.has_tactile else None,
                               state=torch.zeros(self.layout.action.width), task=self.task)
             self.predictor.predict(obs)
             times.append((time.perf_counter() - t0) * 1e3)
@@ -152,7 +159,8 @@ class ChunkPolicy:
             z_now = self.model.encode_visual(torch.from_numpy(np.stack(obs.frames)))  # [V, C, 1, h, w]
             visual = torch.cat(list(self.memory.update(obs.t_obs, z_now)), dim=2)
         t_enc = time.perf_counter()
-        model_obs = Observation(visual=visual.clone(), tactile=torch.from_numpy(obs.latents).float(),
+        tactile = None if obs.latents is None else torch.from_numpy(obs.latents).float()  # None: vision-only
+        model_obs = Observation(visual=visual.clone(), tactile=tactile,
                                 state=torch.from_numpy(s).float(), task=self.task)  # clone: a normal tensor for autograd
         anchors = np.stack([obs.T[h] for h in self.layout.hands])
         out = self.predict_chunk(model_obs, obs.t_obs, anchors, now_ns, delay_s)

@@ -70,7 +70,9 @@ def load_world_action_model(src: ModelSource) -> tuple[Any, Any, str]:
         model = build_model(load_model_config(src.model_config), seed=int(src.model_seed))
         for name in INFERENCE_SKIPS:
             parent, _, leaf = name.rpartition(".")
-            setattr(model.get_submodule(parent) if parent else model, leaf, NotLoaded(name))
+            holder = model.get_submodule(parent) if parent else model
+            if getattr(holder, leaf) is not None:  # None: not built by this config (vision-only: no compressor)
+                setattr(holder, leaf, NotLoaded(name))
         source = (f"seeded model from config '{src.model_config}' (seed {src.model_seed}, "
                   "no checkpoint: untrained weights)")
     dtype = compute_dtype(src.dtype, src.device)

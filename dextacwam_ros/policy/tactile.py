@@ -18,7 +18,7 @@ from torch import nn
 
 from dextacwam_ros.core.memory import MemoryWindow
 from dextacwam_ros.layout import Layout, resolve_package_file
-from dextacwam_ros.model.checkpoint import NotLoaded, read_parts
+from dextacwam_ros.model.checkpoint import NotLoaded, checkpoint_config, read_parts
 from dextacwam_ros.model.config import ModelConfig, load_model_config
 from dextacwam_ros.model.dextacwam import DexTacWAM, build_model
 from dextacwam_ros.model.errors import CheckpointError
@@ -26,6 +26,12 @@ from dextacwam_ros.policy.loading import ModelSource, compute_dtype, set_torch_t
 
 # the checkpoint's sub-modules this model reads
 PARTS = ("gray_to_rgb", "vae.encoder", "vae.latents_mean", "vae.latents_std", "compressor")
+
+
+def _refuse_vision_only(cfg: ModelConfig, where: str) -> None:
+    if not cfg.has_tactile:
+        raise CheckpointError(f"{where}: tactile_mode 'none' (vision-only): the model has no tactile views, so there "
+                              "is nothing to compress; run the stack without the compressor node")
 
 
 class TactileModel(nn.Module):
@@ -38,6 +44,7 @@ class TactileModel(nn.Module):
 
     def __init__(self, cfg: ModelConfig, vae: nn.Module, gray_to_rgb: nn.Module, compressor: nn.Module) -> None:
         super().__init__()
+        _refuse_vision_only(cfg, f"config {cfg.name!r}")
         self.cfg = cfg
         self.vae = vae
         self.gray_to_rgb = gray_to_rgb
@@ -72,6 +79,7 @@ class TactileModel(nn.Module):
         from dextacwam_ros.model.compressor import TactileCompressor
         from dextacwam_ros.model.vae import GrayToRGB, build_vae
 
+        _refuse_vision_only(checkpoint_config(path), f"checkpoint {path}")
         cfg, tensors, stats, info = read_parts(path, PARTS, config)
         with torch.device("meta"):  # nothing allocated until the file's tensors are assigned
             vae, _ = build_vae(cfg)

@@ -5,7 +5,10 @@
 Every step is resumable: episodes and the dataset are reused when present, each stage resumes from its
 latest checkpoint (`run_stage(resume="auto")`), the latent cache is rebuilt only when missing. The recipe
 writes RUN/recipe_report.json with the wall time and figures of every step, and the final checkpoint (the
-config and normalisation stats embedded, weights in bfloat16) where --out says.
+config and normalisation stats embedded, weights in bfloat16) where --out says. A vision-only model config
+(tactile_mode "none") runs the same steps without stage 1 (`steps.stage1`: skipped, with the reason); stage 0
+still trains the VAE on camera and fingertip frames, so every variant of an ablation encodes its cameras with
+the same VAE.
 """
 
 from __future__ import annotations
@@ -36,6 +39,9 @@ from dextacwam_ros.train.metrics import peak_rss_mib
 from dextacwam_ros.train.optim import OptimConfig
 
 log = logging.getLogger(__name__)
+# Why a vision-only model (tactile_mode "none") has no stage 1; recorded in recipe_report.json (steps.stage1).
+STAGE1_SKIPPED = ("tactile_mode 'none': the model has no tactile views, so no gray->RGB adapter and no compressor "
+                  "to train")
 
 
 @dataclass
@@ -175,10 +181,14 @@ def run_recipe(recipe_path: Path, run_dir: Path, out: Path | None, workers: int 
     model.vae.requires_grad_(False)
 
     # Stage 1: tactile encoder (gray->RGB, compressor, pose encoder, TimeSformer, flow heads); VAE frozen.
-    ts = st.TactileClipSampler(store, s["stage1"].batch_size)
-    timed("stage1", lambda: run_stage(_spec(1, s["stage1"], ["gray_to_rgb", "compressor"], st.stage1_batch_loss, seed),
-                                      model, st.batches(ts.sample, seed + 1), run_dir, stats=stats,
-                                      progress_bar=False))
+    if cfg.has_tactile:
+        ts = st.TactileClipSampler(store, s["stage1"].batch_size)
+        timed("stage1", lambda: run_stage(_spec(1, s["stage1"], ["gray_to_rgb", "compressor"], st.stage1_batch_loss,
+                                                seed), model, st.batches(ts.sample, seed + 1), run_dir, stats=stats,
+                                          progress_bar=False))
+    else:
+        report["steps"]["stage1"] = {"skipped": True, "reason": STAGE1_SKIPPED}
+        log.info("stage1: skipped (%s)", STAGE1_SKIPPED)
 
     # Latent cache: the frozen VAE and compressor, once per window.
     model.eval()
@@ -208,7 +218,7 @@ def run_recipe(recipe_path: Path, run_dir: Path, out: Path | None, workers: int 
     model.eval()
     report["val_losses"] = held_out_losses(model, caches["val"], seed)
     report["this_invocation_wall_s"] = round(time.perf_counter() - t_all, 1)
-    report["total_wall_s"] = round(sum(v["wall_s"] for v in report["steps"].values()), 1)  # every step, once
+    report["total_wall_s"] = round(sum(v.get("wall_s", 0.0) for v in report["steps"].values()), 1)  # every step, once
     report["peak_rss_mib"] = round(peak_rss_mib(), 1)
     if out is not None:
         cmd = " ".join(["dextacwam-train-recipe", str(recipe_path), "--run-dir", str(run_dir), "--out", str(out)])

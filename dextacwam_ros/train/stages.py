@@ -3,7 +3,8 @@
 Stage 0 (offline tiny configs only): the LTX-architecture VAE as an autoencoder on camera and fingertip
     frames (no pretrained LTX weights can be had offline); frozen afterwards.
 Stage 1: gray->RGB adapter + compressor (pose encoder, TimeSformer, flow heads) on flow targets,
-    lambda_loc 1.0 (post) + lambda_loc_pre 0.3 (pre), T in {1, 9}; the VAE is frozen.
+    lambda_loc 1.0 (post) + lambda_loc_pre 0.3 (pre), T in {1, 9}; the VAE is frozen. A vision-only model
+    (tactile_mode "none") has no tactile encoder: the recipe skips stage 1 and its windows hold camera views only.
 Stage 2: the DiT, visuo-tactile co-denoising (lambda_v = lambda_tau = 1), conditioning-frame noise 0.1,
     task dropout 0.06, 4 memory frames + 9-frame chunk; tactile encoder and VAE frozen.
 Stage 3: DiT + a fresh action expert, action flow-matching loss only (54-step chunks); the DiT pass sees the
@@ -191,8 +192,9 @@ def window_latents(model: DexTacWAM, store: DatasetStore, ep_index: int, t: int,
         vis_true.append(torch.cat([mem, fut.to(mem)], dim=1))
         vis_mem.append(torch.cat([mem, mem.new_zeros(cfg.latent_channels, cfg.t_future, *cfg.latent_hw)], dim=1))
     tac_true, tac_deploy = [], []
-    fut_frames = torch.from_numpy(ep.tactile(w.future))  # [9, 10, H, W]
-    for h in range(len(lay.hands)):
+    hands = range(len(lay.hands)) if cfg.has_tactile else range(0)  # vision-only: no tactile view to encode
+    fut_frames = torch.from_numpy(ep.tactile(w.future)) if cfg.has_tactile else None  # [9, 10, H, W]
+    for h in hands:
         fs = slice(h * nf, (h + 1) * nf)
         z_mem = torch.cat([frame_latent(f"tactile{h}", int(f), lambda f=f, fs=fs: model.encode_tactile_frames(
             torch.from_numpy(ep.tactile(int(f))[fs])[None])) for f in w.memory])  # [4, 5, C, 1, h, w]
@@ -206,9 +208,11 @@ def window_latents(model: DexTacWAM, store: DatasetStore, ep_index: int, t: int,
         tac_deploy.append(model.compress(h, torch.cat([z_mem, z_now], dim=2), pose))
     token = stats.normalize_action(state_token_row(ep.state(t), lay)).astype(np.float32)
     actions = stats.normalize_chunk(w.chunk.actions).astype(np.float32)
+    no_views = torch.zeros(0, cfg.latent_channels, cfg.t_lat, *cfg.latent_hw)  # the empty tactile segment
     return {
-        "clean_true": torch.cat([torch.stack(vis_true), torch.stack(tac_true)]).half().numpy(),
-        "clean_deploy": torch.cat([torch.stack(vis_mem), torch.stack(tac_deploy)]).half().numpy(),
+        "clean_true": torch.cat([torch.stack(vis_true), torch.stack(tac_true) if tac_true else no_views]).half().numpy(),
+        "clean_deploy": torch.cat([torch.stack(vis_mem), torch.stack(tac_deploy) if tac_deploy else no_views]
+                                  ).half().numpy(),
         "state_token": token,
         "actions": actions,
         "mask": np.asarray(w.chunk.mask, dtype=np.bool_),
