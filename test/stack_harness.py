@@ -152,8 +152,25 @@ class Probe:
     def close(self) -> None:
         self.executor.shutdown(timeout_sec=1.0)
         self.thread.join(timeout=2.0)
-        self.node.destroy_node()
-        self.rclpy.try_shutdown(context=self.ctx)
+        teardown(self.rclpy, self.node, self.ctx, "test probe")
+
+
+def teardown(rclpy: Any, node: Any, ctx: Any, what: str, timeout_s: float = 20.0) -> None:
+    """Destroy a test's node and shut its context down, in a thread bounded in time: once (a full suite run,
+    after the stack's processes were stopped) destroying a publisher blocked inside rmw for good, and the
+    suite with it. A teardown that does not return is reported and left to the process exit."""
+    def run() -> None:
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+    t = threading.Thread(target=run, name=f"teardown {what}", daemon=True)
+    t.start()
+    t.join(timeout_s)
+    if t.is_alive():
+        import warnings
+
+        warnings.warn(f"{what}: node teardown did not return in {timeout_s:.0f} s (blocked in rmw); left to the process exit",
+                      stacklevel=2)
 
 
 def replay_args(bag: Path, *extra: str) -> list[str]:

@@ -14,6 +14,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from stack_harness import teardown
+
 import msg_adapters as ma
 from dextacwam_ros.bringup import Bringup
 from dextacwam_ros.layout import params_dir
@@ -133,8 +135,7 @@ class RosSide:
     def close(self) -> None:
         self.executor.shutdown(timeout_sec=1.0)
         self.thread.join(timeout=2.0)
-        self.node.destroy_node()
-        self.rclpy.try_shutdown(context=self.ctx)
+        teardown(self.rclpy, self.node, self.ctx, f"ROS side {self.node.get_name()}")
 
 
 def wait_for(pred: Callable[[], bool], timeout_s: float, what: str, every: Callable[[], None] | None = None) -> None:
