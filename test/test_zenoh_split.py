@@ -85,8 +85,10 @@ def test_split_halves_linked_only_by_zenoh_run_the_demo(tmp_path):
     assert run["chunks_received"] >= 3, run
     assert run["commands"] >= 30 and run["non_finite_commands"] == 0, run
     robot_bridge, gpu_bridge = nodes["zenoh_bridge_robot"], nodes["zenoh_bridge_gpu"]  # the GPU side's, forwarded
+    # each side's counters as its last /dextacwam/latency report had them: the GPU side's comes over the link and
+    # can be a report period older than the robot side's, so the two are not compared with each other
     assert float(robot_bridge["/dextacwam/action_chunk.received"]) >= 3
-    assert float(gpu_bridge["/dextacwam/action_chunk.sent"]) >= float(robot_bridge["/dextacwam/action_chunk.received"])
+    assert float(gpu_bridge["/dextacwam/action_chunk.sent"]) >= 3
     assert float(gpu_bridge["/dextacwam/tactile/left.received"]) > 0 and float(gpu_bridge["/joint_states.received"]) > 0
     assert robot_bridge["dropped_messages"] == "0" and gpu_bridge["dropped_messages"] == "0"
     # bytes per direction, counted on both ends of the link (the split benchmark's bytes/s)
