@@ -157,7 +157,7 @@ class Probe:
 
 def teardown(rclpy: Any, node: Any, ctx: Any, what: str, timeout_s: float = 20.0) -> None:
     """Destroy a test's node and shut its context down, in a thread bounded in time: once (a full suite run,
-    after the stack's processes were stopped) destroying a publisher blocked inside rmw for good, and the
+    after the stack's processes were stopped) destroying a publisher blocked in rclpy's C extension for good, and the
     suite with it. A teardown that does not return is reported and left to the process exit."""
     def run() -> None:
         node.destroy_node()
@@ -169,7 +169,7 @@ def teardown(rclpy: Any, node: Any, ctx: Any, what: str, timeout_s: float = 20.0
     if t.is_alive():
         import warnings
 
-        warnings.warn(f"{what}: node teardown did not return in {timeout_s:.0f} s (blocked in rmw); left to the process exit",
+        warnings.warn(f"{what}: node teardown did not return in {timeout_s:.0f} s (blocked in rclpy); left to the process exit",
                       stacklevel=2)
 
 
