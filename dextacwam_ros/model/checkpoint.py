@@ -185,6 +185,20 @@ def read_parts(
     return cfg, tensors, stats, info
 
 
+def skip_parts(model: nn.Module, names: Sequence[str]) -> None:
+    """Replace the named sub-modules (dotted paths) by NotLoaded, which holds no weights: parts this process
+    never runs. A part the config does not build (None, e.g. the compressor of tactile_mode "none") stays None;
+    a name that is not a sub-module is a CheckpointError."""
+    for name in names:
+        parent, _, leaf = name.rpartition(".")
+        holder = model.get_submodule(parent) if parent else model
+        if leaf in vars(holder) and getattr(holder, leaf) is None:
+            continue  # a part this config does not build (the compressor of a vision-only model): nothing to skip
+        if not isinstance(getattr(holder, leaf, None), nn.Module):
+            raise CheckpointError(f"skip: {name!r} is not a sub-module of the model")
+        setattr(holder, leaf, NotLoaded(name))
+
+
 def load_checkpoint(
     path: str | Path,
     strict: bool = True,
@@ -204,14 +218,7 @@ def load_checkpoint(
     keys = list(fh.keys())
     model_keys = {k[len(MODEL_PREFIX):]: k for k in keys if k.startswith(MODEL_PREFIX)}
     model = build_model(cfg, seed=0, device="cpu")
-    for name in skip:
-        parent, _, leaf = name.rpartition(".")
-        holder = model.get_submodule(parent) if parent else model
-        if leaf in vars(holder) and getattr(holder, leaf) is None:
-            continue  # a part this config does not build (the compressor of a vision-only model): nothing to skip
-        if not isinstance(getattr(holder, leaf, None), nn.Module):
-            raise CheckpointError(f"skip: {name!r} is not a sub-module of the model")
-        setattr(holder, leaf, NotLoaded(name))
+    skip_parts(model, skip)
     model_keys = {k: v for k, v in model_keys.items() if not _under(k, skip)}
     own = model.state_dict()
     missing = sorted(set(own) - set(model_keys))

@@ -58,7 +58,7 @@ def load_world_action_model(src: ModelSource) -> tuple[Any, Any, str]:
     """(DexTacWAM without the tactile compressor and the VAE decoder, checkpoint stats or None, where
     it came from), on its device and compute dtype."""
     from dextacwam_ros.model import build_model, load_checkpoint, load_model_config
-    from dextacwam_ros.model.checkpoint import NotLoaded
+    from dextacwam_ros.model.checkpoint import skip_parts
 
     set_torch_threads()
     stats = None
@@ -68,11 +68,7 @@ def load_world_action_model(src: ModelSource) -> tuple[Any, Any, str]:
         source = f"checkpoint {src.checkpoint} ({path}; config {info.config_name}, {info.n_tensors} tensors)"
     else:
         model = build_model(load_model_config(src.model_config), seed=int(src.model_seed))
-        for name in INFERENCE_SKIPS:
-            parent, _, leaf = name.rpartition(".")
-            holder = model.get_submodule(parent) if parent else model
-            if getattr(holder, leaf) is not None:  # None: not built by this config (vision-only: no compressor)
-                setattr(holder, leaf, NotLoaded(name))
+        skip_parts(model, INFERENCE_SKIPS)  # as load_checkpoint(skip=...) does
         source = (f"seeded model from config '{src.model_config}' (seed {src.model_seed}, "
                   "no checkpoint: untrained weights)")
     dtype = compute_dtype(src.dtype, src.device)

@@ -12,7 +12,7 @@ from dextacwam_ros.recorder.episode import make_episode_bag
 from dextacwam_ros.recorder.scenario import TASKS
 
 
-def _hw(text: str) -> tuple[int, int]:
+def parse_hw(text: str) -> tuple[int, int]:
     try:
         h, w = (int(v) for v in text.lower().split("x"))
     except ValueError as exc:
@@ -29,7 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="handover (default), handover_touch (the receiver closes once it feels the cube) or wipe")
     p.add_argument("--duration", type=float, default=10.0, help="episode length in seconds (default 10)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--camera-hw", type=_hw, default=(240, 320), help="camera image size HxW (default 240x320)")
+    p.add_argument("--camera-hw", type=parse_hw, default=(240, 320), help="camera image size HxW (default 240x320)")
     p.add_argument("--compressed", action="store_true", help="cameras as CompressedImage jpeg (tactile as png)")
     p.add_argument("--raw-tactile", action="store_true", help="with --compressed: keep tactile as raw mono8 Image")
     p.add_argument("--jpeg-quality", type=int, default=85)

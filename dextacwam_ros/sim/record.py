@@ -36,6 +36,7 @@ import numpy as np
 import msg_adapters as ma
 from dextacwam_ros.bagio import BagError, BagWriter
 from dextacwam_ros.layout import Layout, load_layout
+from dextacwam_ros.recorder.cli import parse_hw
 from dextacwam_ros.recorder.episode import (
     DEFAULT_START_NS,
     JITTER_NS,
@@ -283,16 +284,6 @@ def _write_manifest(path: Path, task: str, by_seed: dict[int, dict[str, Any]]) -
     tmp.replace(path)
 
 
-def _hw(text: str) -> tuple[int, int]:
-    try:
-        h, w = (int(v) for v in text.lower().split("x"))
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"expected HxW such as 240x320, got {text!r}") from exc
-    if h < 16 or w < 16:
-        raise argparse.ArgumentTypeError(f"camera size {h}x{w} is too small (>= 16x16)")
-    return h, w
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="dextacwam-sim-record", description=(__doc__ or "").splitlines()[0])
     p.add_argument("--task", choices=SIM_TASKS, default="push")
@@ -301,7 +292,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, help="output directory: OUT/ep_XXXXX bags + record_manifest.json")
     p.add_argument("--max-duration", type=float, default=8.0,
                    help="longest episode in simulated seconds (default 8); it ends earlier when the expert is done")
-    p.add_argument("--camera-hw", type=_hw, default=(240, 320), help="camera image size HxW (default 240x320)")
+    p.add_argument("--camera-hw", type=parse_hw, default=(240, 320), help="camera image size HxW (default 240x320)")
     p.add_argument("--compressed", action="store_true", help="cameras as CompressedImage jpeg (tactile as png)")
     p.add_argument("--raw-tactile", action="store_true", help="with --compressed: keep tactile as raw mono8 Image")
     p.add_argument("--jpeg-quality", type=int, default=85)
