@@ -21,24 +21,18 @@ import json
 import os
 import platform
 import signal
-import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 from benchmarks.report import DOCS, write_section
+from dextacwam_ros.bridge.config import free_local_port
 
 ROOT = Path(__file__).resolve().parents[1]
 TAG = "split-bench"
 GBE_BYTES_S = 125e6  # 1 Gbit/s of payload, no framing
 CLASSES = ("image", "state", "chunk", "status")
-
-
-def _port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _bringup(*args: str) -> list[str]:
@@ -55,7 +49,7 @@ def run_mode(mode: str, out: Path, bag: Path, duration: float, domain: int) -> d
     if mode == "single":
         robot_cmd = _bringup(*replay, "--domain-id", str(domain), "--log-dir", str(out / "logs"))
     else:
-        port, extra = _port(), (["--compress-images"] if mode == "split compressed" else [])
+        port, extra = free_local_port(), (["--compress-images"] if mode == "split compressed" else [])
         gpu = subprocess.Popen(_bringup("--split", "gpu", "--domain-id", str(domain + 1), "--log-dir", str(out / "gpu"),
                                         "--zenoh-connect", f"tcp/127.0.0.1:{port}", *extra),
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)

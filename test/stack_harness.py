@@ -124,6 +124,11 @@ class Probe:
             time.sleep(0.05)
         raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}; last diagnostics:\n{self.diag_summary()}")
 
+    def counter(self, node: str, key: str) -> float:
+        """A node's counter as its newest /dextacwam/latency report has it (0 before any)."""
+        with self.lock:
+            return float(self.latency.get(node, {}).get(key, "0") or 0)
+
     def diag_since(self, t: float, name_part: str) -> list[DiagEvent]:
         with self.lock:
             return [d for d in self.diag if d.t >= t and name_part in d.name]

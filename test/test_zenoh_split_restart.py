@@ -22,11 +22,6 @@ from dextacwam_ros.layout import params_dir
 pytestmark = pytest.mark.timeout(600)
 
 
-def _counter(probe: Probe, node: str, key: str) -> float:
-    with probe.lock:
-        return float(probe.latency.get(node, {}).get(key, "0") or 0)
-
-
 def test_gpu_bridge_killed_then_restarted_holds_then_resumes_without_restarting_nodes(tmp_path):
     port = free_port()
     d_robot, d_gpu = ros_domain(), other_domain(ros_domain())
@@ -45,11 +40,11 @@ def test_gpu_bridge_killed_then_restarted_holds_then_resumes_without_restarting_
         probe.wait_for(model_ready(probe), 300, "inference node ready (its /diagnostics through the bridges)")
         robot.start("bag_replay", replay_args(DEMO_BAG, "loop:=true"))
         probe.wait_for(lambda: len(probe.chunks) >= 2 and len(probe.commands) >= 30
-                       and _counter(probe, "executor_node", "chunks_accepted") >= 2, 300, "chunks played through the link")
+                       and probe.counter("executor_node", "chunks_accepted") >= 2, 300, "chunks played through the link")
         pids = {c.name: c.proc.pid for c in robot.children + gpu.children if c.name != "bag_replay"}
 
         # -- the link breaks ------------------------------------------------------------------
-        exhausted0 = _counter(probe, "executor_node", "executor.exhausted")
+        exhausted0 = probe.counter("executor_node", "executor.exhausted")
         t_kill = time.monotonic()
         link.children[0].proc.kill()
         probe.wait_for(lambda: any(d.level == ma.ERROR and "gone" in d.message
@@ -62,8 +57,8 @@ def test_gpu_bridge_killed_then_restarted_holds_then_resumes_without_restarting_
                        and any(d.level == ma.ERROR for d in probe.diag_since(t_kill, "executor_node/executor")),
                        120, "executor plays out its chunk and holds with an ERROR")
         # what it held was a chunk played out (or, on a machine too slow for the chunks' age limit, one it never had)
-        assert (_counter(probe, "executor_node", "executor.exhausted") > exhausted0
-                or _counter(probe, "executor_node", "rejected.TOO_OLD") > 0), probe.latency.get("executor_node")
+        assert (probe.counter("executor_node", "executor.exhausted") > exhausted0
+                or probe.counter("executor_node", "rejected.TOO_OLD") > 0), probe.latency.get("executor_node")
         t_hold = time.monotonic()
         time.sleep(2.0)
         with probe.lock:
@@ -78,9 +73,9 @@ def test_gpu_bridge_killed_then_restarted_holds_then_resumes_without_restarting_
         relink = start_bridge(tmp_path / "link2", d_gpu, "gpu", "robot", connect=endpoint)
         probe.wait_for(lambda: any(d.level == ma.OK for d in probe.diag_since(t_restart, "zenoh_bridge_robot/peer")),
                        60, "robot bridge sees the GPU side again")
-        switches0 = _counter(probe, "executor_node", "executor.chunk_switches")
+        switches0 = probe.counter("executor_node", "executor.chunk_switches")
         probe.wait_for(lambda: sum(1 for t in probe.chunks if t > t_restart) >= 2
-                       and _counter(probe, "executor_node", "executor.chunk_switches") > switches0,
+                       and probe.counter("executor_node", "executor.chunk_switches") > switches0,
                        180, "chunks reach the executor again")
         alive = {c.name: c.proc.pid for c in robot.children + gpu.children if c.name != "bag_replay" and c.proc.poll() is None}
         assert alive == pids, f"processes restarted or died: before {pids}, now {alive}"

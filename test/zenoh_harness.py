@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import importlib
 import os
-import socket
 import threading
 import time
 from collections import defaultdict
@@ -17,14 +16,11 @@ from typing import Any
 from stack_harness import teardown
 
 import msg_adapters as ma
+from dextacwam_ros.bridge.config import free_local_port
 from dextacwam_ros.bringup import Bringup
 from dextacwam_ros.layout import params_dir
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+free_port = free_local_port  # the tests' name for it
 
 
 def other_domain(domain: int) -> int:

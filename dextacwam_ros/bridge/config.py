@@ -4,6 +4,7 @@ configuration (a Zenoh config file, YAML or JSON5, with optional endpoint overri
 from __future__ import annotations
 
 import json
+import socket
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -65,3 +66,10 @@ def zenoh_config(p: BridgeParams, resolve: Any = Path) -> Any:
     except zenoh.ZError as exc:
         raise BridgeConfigError(f"zenoh_config {path}: {exc}") from exc
     return cfg
+
+
+def free_local_port() -> int:
+    """A TCP port free on 127.0.0.1 now, for a local Zenoh endpoint (tests, benchmarks)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
