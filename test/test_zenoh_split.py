@@ -31,16 +31,32 @@ def _kill_tree(p: subprocess.Popen) -> None:
     p.kill()
 
 
-def _run_section(path) -> dict:
+def _report(path) -> dict:
     try:
-        return json.loads(path.read_text())["run"]  # written atomically (os.replace) by the monitor
-    except (FileNotFoundError, KeyError, json.JSONDecodeError):
+        return json.loads(path.read_text())  # written atomically (os.replace) by the monitor
+    except (FileNotFoundError, json.JSONDecodeError):
         return {}
 
 
-def _played(path) -> bool:
-    run = _run_section(path)
-    return run.get("chunks_received", 0) >= 3 and run.get("commands", 0) >= 30
+def _count(report: dict, node: str, key: str) -> float:
+    return float(report.get("nodes", {}).get(node, {}).get(key, 0))
+
+
+def _played(report: dict) -> bool:
+    """Chunks and commands on the robot side, and both bridges' own counters of the chunks they carried (each
+    as its last /dextacwam/latency report had them; the GPU side's comes over the link, a period or so later)."""
+    run = report.get("run", {})
+    return (run.get("chunks_received", 0) >= 3 and run.get("commands", 0) >= 30
+            and _count(report, "zenoh_bridge_robot", "/dextacwam/action_chunk.received") >= 3
+            and _count(report, "zenoh_bridge_gpu", "/dextacwam/action_chunk.sent") >= 3)
+
+
+def _why_not(report: dict) -> str:
+    """What the report says about the path a chunk takes: the run, and the GPU side's counters."""
+    nodes = report.get("nodes", {})
+    gpu = {n: {k: v for k, v in nodes.get(n, {}).items() if k.split(".")[-1] not in ("p50", "p95", "p99", "mean")}
+           for n in ("compressor_node", "inference_node", "zenoh_bridge_gpu", "zenoh_bridge_robot")}
+    return json.dumps({"run": report.get("run", {}), **gpu})
 
 
 def _alive(*procs: subprocess.Popen) -> bool:
@@ -49,12 +65,28 @@ def _alive(*procs: subprocess.Popen) -> bool:
     return True
 
 
+# The freshness limits of params/stack.yaml are set for the tiny model on an idle 2-core machine. Here every
+# observation and chunk also crosses two bridges, with twice the processes on the same 2 cores; on a loaded CI
+# machine the compressor found no tactile capture younger than 0.3 s for 300 s and no chunk was made. This test
+# is about the link, so the limits are widened on both sides; the limits themselves are tested on the single-host
+# stack (test_stack_stream_faults.py, test_stack_tactile_faults.py).
+LOADED_MACHINE = {
+    "gpu": ["compressor_node:max_age_s:=3.0", "compressor_node:request_wait_s:=1.0",
+            "inference_node:max_obs_age_s:=5.0", "inference_node:latent_timeout_s:=5.0"],
+    "robot": ["executor_node:max_chunk_age_s:=5.0"],
+}
+
+
+def _params(side: str) -> list[str]:
+    return [a for p in LOADED_MACHINE[side] for a in ("-p", p)]
+
+
 def test_split_halves_linked_only_by_zenoh_run_the_demo(tmp_path):
     port = free_port()
     base = [sys.executable, "-m", "dextacwam_ros.bringup"]
-    gpu_cmd = base + ["--split", "gpu", "--domain-id", str(other_domain(ros_domain())), "--log-dir", str(tmp_path / "gpu"),
+    gpu_cmd = base + _params("gpu") + ["--split", "gpu", "--domain-id", str(other_domain(ros_domain())), "--log-dir", str(tmp_path / "gpu"),
                       "--zenoh-connect", f"tcp/127.0.0.1:{port}"]
-    robot_cmd = base + ["--split", "robot", "--domain-id", str(ros_domain()), "--log-dir", str(tmp_path / "robot"),
+    robot_cmd = base + _params("robot") + ["--split", "robot", "--domain-id", str(ros_domain()), "--log-dir", str(tmp_path / "robot"),
                         "--zenoh-listen", f"tcp/127.0.0.1:{port}", "--bag", str(DEMO_BAG), "--report", str(tmp_path / "report.json"),
                         "--loop"]
     gpu = subprocess.Popen(gpu_cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -65,9 +97,9 @@ def test_split_halves_linked_only_by_zenoh_run_the_demo(tmp_path):
         # (refused, counted), and the monitor (the lowest real-time priority) can fall behind: the replay runs
         # until the monitor's report, rewritten every 2 s, shows chunks played, not for a fixed time
         t0 = time.monotonic()
-        while not _played(report_path):
+        while not _played(_report(report_path)):
             _alive(robot, gpu)
-            assert time.monotonic() - t0 < 300, f"no chunks played in 300 s: {_run_section(report_path)}"
+            assert time.monotonic() - t0 < 300, f"no chunks played in 300 s: {_why_not(_report(report_path))}"
             time.sleep(0.5)
         robot.send_signal(signal.SIGINT)
         robot_out, robot_err = robot.communicate(timeout=60)
