@@ -6,4 +6,5 @@
 - `observation`: the inference node's buffered streams -> one observation at the latents' stamp
 - `gate`: when the inference node asks for latents (in flight, timeouts, the synchronous baseline)
 - `chunk_policy`: ChunkPolicy.infer(observation) -> chunk (state, encoding, model, clip, denormalise)
+- `server`: the inference node's logic between its topics (load, gate, assemble, infer, account)
 """
