@@ -192,6 +192,11 @@ def replay_topics(bag: Path, params_file: Path, overrides: dict[str, list[str]])
     return chosen
 
 
+def sim_params(seed: int, task: str = "push") -> list[str]:
+    """sim_node's per-episode parameters as the bring-up gives them (the rest comes from the params file)."""
+    return [f"seed:={int(seed)}", f"task:={task}"]
+
+
 def replay_topics_param(bag: Path, params_file: Path, overrides: dict[str, list[str]]) -> str:
     """The bag_replay `topics` parameter (`topics:=[...]`) for replay_topics()."""
     return "topics:=[" + ",".join(f"'{t}'" for t in replay_topics(bag, params_file, overrides)) + "]"
@@ -244,6 +249,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--params", type=Path, default=params_dir() / "stack.yaml", help="ROS 2 params file for every node")
     ap.add_argument("--bag", type=Path, help="bag to replay through the stack (default: none, live topics)")
     ap.add_argument("--rate", type=float, default=1.0, help="bag replay rate factor")
+    ap.add_argument("--sim", action="store_true", help="drive the MuJoCo robot (sim_node, docs/sim.md) in place of a bag "
+                    "replay: it starts once the inference node is ready, as the replay does")
+    ap.add_argument("--sim-seed", type=int, default=0, help="--sim: the episode seed (cube pose, colours, sensor looks)")
+    ap.add_argument("--sim-task", default="push", help="--sim: the task sim_node judges ('' for none)")
     ap.add_argument("--loop", action="store_true", help="loop the bag")
     ap.add_argument("--loops", type=int, default=0, help="loop the bag this many times, then stop (implies --loop)")
     ap.add_argument("--all-topics", action="store_true",
@@ -325,6 +334,8 @@ def node_overrides(a: argparse.Namespace) -> dict[str, list[str]]:
 
 
 def run(a: argparse.Namespace) -> int:
+    if a.sim and a.bag:
+        raise SystemExit("[bringup] --sim and --bag: one robot at a time")
     overrides = node_overrides(a)
     b = Bringup(a.params, a.log_dir, overrides, domain_id=a.domain_id)
     stop = StopFlag()  # set from the signal handlers: no lock may be taken there
@@ -359,7 +370,10 @@ def run(a: argparse.Namespace) -> int:
             return 0
         print(f"[bringup] inference node ready after {time.monotonic() - t0:.1f} s", flush=True)
         replay = None
-        if a.bag:
+        if a.sim:
+            replay = b.start("sim_node", sim_params(a.sim_seed, a.sim_task))
+            print(f"[bringup] simulating the robot: seed {a.sim_seed}, task {a.sim_task or '-'}", flush=True)
+        elif a.bag:
             extra = [f"bag:={a.bag.resolve()}", f"rate:={a.rate}", f"loop:={'true' if a.loop or a.loops else 'false'}"]
             extra += [f"loops:={a.loops}"] if a.loops else []
             if not a.all_topics:

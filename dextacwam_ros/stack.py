@@ -71,9 +71,11 @@ NODES: tuple[NodeSpec, ...] = (
     # the GPU side's input and the robot side's chunks: real-time as ingestion, below the model
     NodeSpec("zenoh_bridge", "dextacwam_ros.nodes.zenoh_bridge", "ROS 2 topics <-> Zenoh (split deployment: robot PC / GPU server)",
              core=False, process_priority=5, params="zenoh_bridge.yaml"),
-    # the MuJoCo robot (docs/sim.md): stands in for the robot like bag_replay, but reacts to the commands
+    # the MuJoCo robot (docs/sim.md): stands in for the robot like bag_replay, but reacts to the commands. Real-time as the
+    # replay (the robot's sensors are never late): at normal priority, behind the stack's real-time processes, its frames
+    # fell behind the wall clock and the stack refused its observations as stale
     NodeSpec("sim_node", "dextacwam_ros.nodes.sim_node", "MuJoCo robot on the robot's topics, driven by the executor's commands",
-             core=False),
+             core=False, process_priority=30),
 )
 
 # The split deployment (`dextacwam-stack --split robot|gpu`): the processes of each side, in start order.
@@ -112,6 +114,7 @@ def console_scripts() -> list[str]:
         "dextacwam-train-recipe = dextacwam_ros.train.recipe:main",
         "dextacwam-eval = dextacwam_ros.eval.cli:main",
         "dextacwam-sim-record = dextacwam_ros.sim.record:main",
+        "dextacwam-sim-eval = dextacwam_ros.sim.evaluate:main",
     ]
     return entries
 

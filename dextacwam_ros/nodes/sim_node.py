@@ -54,6 +54,11 @@ class SimNode(StackNode):
         self.task = PushTask() if p.task == "push" else None
         self.task_start = self.sim.cube_pose()
         self.task_success = False
+        # episode events for an evaluator, as frame numbers (-1: not yet): the first command taken, the first frame judged
+        # a success; a frame's header stamp is stamp_origin_ns + frame * frame period (dextacwam-sim-eval)
+        self.first_command_frame = -1
+        self.task_success_frame = -1
+        self.task_goal_error_m = float("nan")  # the cube centre's distance to the goal in the table plane, last judged
         self._thread = threading.Thread(target=self._run, name="sim", daemon=False)
         self._thread.start()
         self.get_logger().info(
@@ -76,6 +81,8 @@ class SimNode(StackNode):
             return
         with self._lock:
             ok = self.sim.set_ee_target(hand, T)
+            if ok and self.first_command_frame < 0:
+                self.first_command_frame = self.frames
         if not ok:
             self._refused(f"{hand}_ee_target", f"position {T[:3, 3].round(3).tolist()} outside the workspace or not a pose")
 
@@ -83,6 +90,8 @@ class SimNode(StackNode):
         names = [str(n) for n in msg.name]
         with self._lock:
             ok = self.sim.set_hand_targets(names, np.asarray(msg.position, dtype=np.float64))
+            if ok and self.first_command_frame < 0:
+                self.first_command_frame = self.frames
         if not ok:
             self._refused("hand_command", "non-finite values, unknown joint names or a length mismatch")
 
@@ -99,6 +108,10 @@ class SimNode(StackNode):
 
     def _loop(self) -> None:
         period_wall = self.sim.frame_ns / 1e9 / self.p.real_time_factor
+        # the renderer's first frame (its GL context) takes a while: made before the clock starts, so the stamps
+        # do not begin behind the wall clock and stay there
+        self.sim.observe()
+        self.t0_ns = self.now_ns()
         start = time.monotonic()
         while not self._stop.is_set():
             with self._lock:
@@ -123,6 +136,9 @@ class SimNode(StackNode):
     def _report_task(self) -> None:
         cube = self.sim.cube_pose()
         self.task_success = self.task.success(self.task_start, cube)
+        self.task_goal_error_m = float(np.linalg.norm(cube[:2, 3] - self.task.goal(self.task_start)[:2]))
+        if self.task_success and self.task_success_frame < 0:
+            self.task_success_frame = self.frames + 1  # the state after this step is published as the next frame
         self.set_health("task", ma.OK, f"{self.p.task}: {'success' if self.task_success else 'not yet'}",
                         cube=cube[:3, 3].round(4).tolist(), goal=self.task.goal(self.task_start).round(4).tolist())
 
@@ -142,7 +158,9 @@ class SimNode(StackNode):
         with self._lock:
             counters = dict(self.sim.counters)
         return {"frames": self.frames, "late_frames": self.late_frames, "real_time_factor": round(self.rtf_achieved, 3),
-                "episode": self.sim.episode, "task_success": int(self.task_success), **counters}
+                "episode": self.sim.episode, "task_success": int(self.task_success),
+                "task_success_frame": self.task_success_frame, "first_command_frame": self.first_command_frame,
+                "task_goal_error_m": round(self.task_goal_error_m, 4), "stamp_origin_ns": self.t0_ns, **counters}
 
     def on_shutdown(self) -> None:
         self._stop.set()

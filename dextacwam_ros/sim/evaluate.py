@@ -1,0 +1,453 @@
+"""dextacwam-sim-eval: evaluate a policy closed loop against the MuJoCo robot, one seeded episode after another.
+
+    dextacwam-sim-eval --checkpoint C --task push --episodes N [--seed S] [--out DIR] [--synchronous] [--max-s T]
+    dextacwam-sim-eval --expert --task push --episodes N [--seed S] [--out DIR]       # the scripted reference
+    python -m dextacwam_ros.sim.evaluate ...
+
+Every episode runs the whole stack as `dextacwam-stack --sim` does (dextacwam_ros.bringup: one process per node
+over real DDS, the same params file, the same per-node overrides; `--synchronous` is the bring-up's), started
+fresh for the episode and stopped after it: nothing of one episode (the executor's last chunk and hold, the
+inference node's memory frames, the tactile health) reaches the next. Episode i uses sim seed S + i. Once the
+inference node reports ready, sim_node starts with the episode's seed and the task; the episode ends at the
+first frame sim_node judges a success, or `--max-s` simulated seconds after its first command, or (no command)
+`--start-timeout` wall seconds after the sim started.
+
+`--expert` replaces the model (no inference or compressor node): the task's open-loop plan (sim.tasks.PushPlan
+from the seed's cube start) is sent from this process as 54-step chunks, 5 per second, relative to the measured
+EE pose at each chunk's stamp, to the real executor, which drives the sim as it drives it for the model. It is
+the harness's known-good reference.
+
+Writes OUT/report.json, OUT/summary.md, OUT/contact_sheet.png (head-camera frames of the first success and the
+first failure) and per episode OUT/episodes/ep_<seed>/ (the monitor's report, the frames, the node logs).
+The bookkeeping (seeds, counters, Wilson interval, figures) is ROS-free: dextacwam_ros/sim/eval_report.py.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dextacwam_ros.sim import eval_report as R
+
+TASKS = ("push",)
+SHIPPED = "models/dextacwam_tiny_head.safetensors"
+CAMERA_EVERY = 10     # keep every 10th head-camera frame (3 per simulated second) for the contact sheet
+SHEET_FRAMES = 6
+
+
+# ---- the expert's chunks (ROS-free) -----------------------------------------------------------------------------
+def push_hand(cube_xyz: np.ndarray, hands: tuple[str, ...]) -> str:
+    """The hand on the cube's side (as sim.tasks.PushExpert picks it)."""
+    return hands[0] if float(cube_xyz[1]) >= 0 else hands[-1]
+
+
+def expert_chunk(plan: Any, hand: str, t_start_ns: int, t0_ns: int, anchor: dict[str, np.ndarray],
+                 hold: dict[str, np.ndarray], lay: Any) -> np.ndarray:
+    """Relative EE poses [chunk_len, hands, 4, 4] of the plan from t0 on, against the measured anchors at t0; the
+    other hand holds its start pose."""
+    from dextacwam_ros.core import se3
+
+    tau = (t0_ns - t_start_ns) / 1e9
+    rel = np.empty((lay.chunk_len, len(lay.hands), 4, 4))
+    for k in range(lay.chunk_len):
+        for j, h in enumerate(lay.hands):
+            target = plan.target(tau + k / lay.rate_hz) if h == hand else hold[h]
+            rel[k, j] = se3.relative(anchor[h], target)
+    return rel
+
+
+# ---- the probe: this process's node -----------------------------------------------------------------------------
+class EvalProbe:
+    """An rclpy node in the evaluator: /diagnostics (the model's readiness), every node's /dextacwam/latency values,
+    the measured EE poses, every CAMERA_EVERY-th head-camera frame (raw, decoded at the end), and the chunk
+    publishers for the expert."""
+
+    def __init__(self, camera: str) -> None:
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import PoseStamped
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.signals import SignalHandlerOptions
+        from sensor_msgs.msg import Image
+        from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
+
+        from dextacwam_ros.layout import load_layout
+        from dextacwam_ros.nodes.common import CHUNK_QOS, DIAG_QOS, SENSOR_QOS, STATE_QOS
+
+        self.rclpy = rclpy
+        self.lay = lay = load_layout()
+        self.ctx = rclpy.context.Context()
+        rclpy.init(context=self.ctx, signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node("dextacwam_sim_eval", context=self.ctx)
+        self.lock = threading.Lock()
+        self.reset()
+        n = self.node
+        n.create_subscription(DiagnosticArray, lay.topic("diagnostics"), self._on_diag, DIAG_QOS)
+        n.create_subscription(DiagnosticArray, lay.topic("latency"), self._on_latency, DIAG_QOS)
+        for h in lay.hands:
+            n.create_subscription(PoseStamped, lay.topic("ee_pose", hand=h), lambda m, h=h: self._on_pose(h, m), STATE_QOS)
+        self.camera_topic = lay.topic("camera_raw", view=camera)
+        n.create_subscription(Image, self.camera_topic, self._on_camera, SENSOR_QOS, raw=True)
+        self.pub_arms = n.create_publisher(MultiDOFJointTrajectory, lay.topic("chunk_arms"), CHUNK_QOS)
+        self.pub_hands = n.create_publisher(JointTrajectory, lay.topic("chunk_hands"), CHUNK_QOS)
+        # the expert's chunks go out from this node's (real-time where permitted) spin thread, 5 per second
+        from dextacwam_ros.nodes.common import STEADY
+
+        n.create_timer(0.2, self._send_expert_chunk, clock=STEADY)
+        self.executor = SingleThreadedExecutor(context=self.ctx)
+        self.executor.add_node(n)
+        self.thread = threading.Thread(target=self._spin, name="sim_eval_probe", daemon=True)
+        self.thread.start()
+
+    def reset(self) -> None:
+        """Forget the last episode (called once its processes are gone)."""
+        with self.lock:
+            self.ready = False
+            self.latency: dict[str, dict[str, str]] = {}
+            self.latency_t: dict[str, float] = {}
+            self.poses: dict[str, dict[int, np.ndarray]] = {h: {} for h in self.lay.hands}
+            self.frames_raw: list[bytes] = []
+            self.n_camera = 0
+            self.expert: tuple | None = None  # (plan, hand, t_start_ns, hold poses) while an expert episode runs
+            self.chunks_sent = 0
+
+    def start_expert(self, plan: Any, hand: str, t_start_ns: int, hold: dict[str, np.ndarray]) -> None:
+        with self.lock:
+            self.expert = (plan, hand, t_start_ns, hold)
+
+    def _send_expert_chunk(self) -> None:
+        with self.lock:
+            expert = self.expert
+        got = self.common_pose() if expert is not None else None
+        if got is None:
+            return
+        plan, hand, t_start, hold = expert
+        t0, anchor = got
+        self.publish_chunk(t0, expert_chunk(plan, hand, t_start, t0, anchor, hold, self.lay))
+        with self.lock:
+            self.chunks_sent += 1
+
+    def _spin(self) -> None:
+        from dextacwam_ros import stack
+        from dextacwam_ros.core.realtime import set_fifo
+
+        set_fifo(stack.node("monitor_node").process_priority)  # an observer, as the monitor (where permitted)
+        try:
+            self.executor.spin()
+        except Exception:  # noqa: BLE001 - context shut down at close
+            pass
+
+    def _on_diag(self, msg: Any) -> None:
+        for st in msg.status:
+            if st.name == "dextacwam/inference_node/model" and st.message.startswith("ready"):
+                with self.lock:
+                    self.ready = True
+
+    def _on_latency(self, msg: Any) -> None:
+        import msg_adapters as ma
+
+        now = time.monotonic()
+        with self.lock:
+            for st in msg.status:
+                key = st.hardware_id or st.name
+                self.latency[key] = ma.status_values(st)
+                self.latency_t[key] = now
+
+    def _on_pose(self, hand: str, msg: Any) -> None:
+        import msg_adapters as ma
+
+        T = ma.pose_to_matrix(msg)
+        with self.lock:
+            d = self.poses[hand]
+            d[ma.stamp_ns(msg)] = T
+            if len(d) > 300:  # the newest 10 s
+                for k in sorted(d)[: len(d) - 300]:
+                    del d[k]
+
+    def _on_camera(self, raw: bytes) -> None:
+        with self.lock:
+            if self.n_camera % CAMERA_EVERY == 0:
+                self.frames_raw.append(bytes(raw))
+            self.n_camera += 1
+
+    # -- queries --------------------------------------------------------------------------------
+    def values(self) -> dict[str, dict[str, str]]:
+        with self.lock:
+            return {k: dict(v) for k, v in self.latency.items()}
+
+    def sim_value(self, key: str, default: int = -1) -> int:
+        with self.lock:
+            return R.counter(self.latency, "sim_node", key, default)
+
+    def common_pose(self) -> tuple[int, dict[str, np.ndarray]] | None:
+        """The newest stamp at which both hands' EE poses were measured, and those poses."""
+        with self.lock:
+            common = set.intersection(*(set(d) for d in self.poses.values()))
+            if not common:
+                return None
+            t = max(common)
+            return t, {h: self.poses[h][t].copy() for h in self.lay.hands}
+
+    def executor_listens(self) -> bool:
+        """executor_node subscribes to the chunk topic (it is up and discovered)."""
+        infos = self.node.get_subscriptions_info_by_topic(self.lay.topic("chunk_arms"))
+        return any(i.node_name == "executor_node" for i in infos)
+
+    def fresh_reports(self, nodes: list[str], since: float) -> bool:
+        with self.lock:
+            return all(self.latency_t.get(n, -1.0) >= since for n in nodes)
+
+    def publish_chunk(self, t0_ns: int, rel: np.ndarray) -> None:
+        import msg_adapters as ma
+
+        arms, hands = ma.chunk_to_msgs(t0_ns, rel, np.zeros((self.lay.chunk_len, len(self.lay.hand_joint_names))), self.lay)
+        self.pub_arms.publish(arms)
+        self.pub_hands.publish(hands)
+
+    def frames(self) -> list[tuple[int, np.ndarray]]:
+        """The kept camera frames: (header stamp ns, RGB)."""
+        from rclpy.serialization import deserialize_message
+        from sensor_msgs.msg import Image
+
+        import msg_adapters as ma
+
+        with self.lock:
+            raws = list(self.frames_raw)
+        out = []
+        for raw in raws:
+            msg = deserialize_message(raw, Image)
+            out.append((ma.stamp_ns(msg), ma.image_to_array(msg, self.camera_topic)))
+        return out
+
+    def close(self) -> None:
+        self.executor.shutdown(timeout_sec=1.0)
+        self.thread.join(timeout=2.0)
+        self.node.destroy_node()
+        self.rclpy.try_shutdown(context=self.ctx)
+
+
+# ---- one episode ------------------------------------------------------------------------------------------------
+def stack_overrides(a: argparse.Namespace, report: Path) -> dict[str, list[str]]:
+    """The bring-up's per-node overrides for this run (dextacwam_ros.bringup.node_overrides), plus -p."""
+    from dextacwam_ros import bringup
+
+    argv = ["--params", str(a.params), "--report", str(report)]
+    argv += ["--checkpoint", a.checkpoint] if a.checkpoint and not a.expert else []
+    argv += ["--synchronous"] if a.synchronous else []
+    for p in a.param:
+        argv += ["-p", p]
+    return bringup.node_overrides(bringup.parse_args(argv))
+
+
+def run_episode(a: argparse.Namespace, probe: EvalProbe, index: int, seed: int, ep_dir: Path) -> tuple[R.Episode, list]:
+    from dextacwam_ros import bringup, stack
+    from dextacwam_ros.sim.tasks import PushPlan, seeded_cube_start
+
+    lay = probe.lay
+    t_wall = time.monotonic()
+    report = ep_dir / "stack_report.json"
+    b = bringup.Bringup(a.params, ep_dir / "logs", stack_overrides(a, report))
+    names = [s.name for s in stack.core_nodes() if not (a.expert and s.name in ("inference_node", "compressor_node"))]
+    names.append("monitor_node")
+    status, note = "timeout", ""
+    frames: list = []
+    try:
+        for name in names:
+            b.start(name)
+
+        def dead() -> str:
+            gone = b.dead()
+            return "; ".join(f"{c.name} exited with {c.proc.returncode}: {b.tail(c.name, 8)}" for c in gone)
+
+        def wait(pred: Any, timeout_s: float, what: str) -> None:
+            t0 = time.monotonic()
+            while not pred():
+                if (why := dead()):
+                    raise EpisodeError(f"{what}: {why}")
+                if time.monotonic() - t0 > timeout_s:
+                    raise EpisodeError(f"{what}: not within {timeout_s:.0f} s")
+                time.sleep(0.05)
+
+        if a.expert:
+            wait(probe.executor_listens, a.ready_timeout, "executor_node subscribing to the chunks")
+        else:
+            wait(lambda: probe.ready, a.ready_timeout, "inference_node ready")
+        b.start("sim_node", bringup.sim_params(seed, a.task))
+        t_sim = time.monotonic()
+        wait(lambda: probe.common_pose() is not None and probe.sim_value("frames") > 0, a.start_timeout, "sim_node publishing")
+        if a.expert:
+            t_start, hold = probe.common_pose()  # type: ignore[misc]
+            cube = seeded_cube_start(seed, lay)
+            hand = push_hand(cube, lay.hands)
+            probe.start_expert(PushPlan(cube, hold[hand][:3, 3]), hand, t_start, hold)
+        max_frames = int(round(a.max_s * lay.rate_hz))
+        wall_limit = a.start_timeout + 4.0 * a.max_s + 60.0  # a guard only: the limit is in simulated time
+        while True:
+            if (why := dead()):
+                status, note = "error", why
+                break
+            if probe.sim_value("task_success_frame") >= 0:
+                status = "success"
+                break
+            first, frames_now = probe.sim_value("first_command_frame"), probe.sim_value("frames", 0)
+            if first >= 0 and frames_now - first >= max_frames:
+                status = "timeout"
+                break
+            if first < 0 and time.monotonic() - t_sim > a.start_timeout:
+                status, note = "no_command", f"no command reached the sim within {a.start_timeout:.0f} s"
+                break
+            if time.monotonic() - t_sim > wall_limit:
+                status, note = "timeout", f"wall-clock guard: {wall_limit:.0f} s"
+                break
+            time.sleep(0.02)
+        # the counters: every node's first report after the end (bounded; a node that does not report keeps its last)
+        t_end = time.monotonic()
+        deadline = t_end + 5.0
+        while not probe.fresh_reports(names + ["sim_node"], t_end) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        values = probe.values()
+        frames = probe.frames()
+    except EpisodeError as exc:
+        status, note = "error", str(exc)
+        values = probe.values()
+    finally:
+        b.stop(grace_s=5.0)
+        probe_reset_after_stop(probe)
+    ep = R.episode_from_counters(index, seed, values, lay.rate_hz, status, time.monotonic() - t_wall, note)
+    (ep_dir / "latency_values.json").write_text(json.dumps(values, indent=1, sort_keys=True))
+    return ep, frames_rel(frames, values, lay)
+
+
+class EpisodeError(RuntimeError):
+    """The stack did not come up or a process died: the episode is recorded as an error."""
+
+
+def probe_reset_after_stop(probe: EvalProbe) -> None:
+    time.sleep(0.5)  # reports the stopped processes sent last are delivered before the slate is cleared
+    probe.reset()
+
+
+def frames_rel(frames: list[tuple[int, np.ndarray]], values: dict, lay: Any) -> list[tuple[float, np.ndarray]]:
+    """(simulated s since the first command, RGB) for each kept frame (since the sim's start when no command came)."""
+    origin = R.counter(values, "sim_node", "stamp_origin_ns", 0)
+    first = max(R.counter(values, "sim_node", "first_command_frame", -1), 0)
+    return [(((t - origin) / lay.period_ns - first) / lay.rate_hz, img) for t, img in frames]
+
+
+# ---- the run ----------------------------------------------------------------------------------------------------
+def variant_name(a: argparse.Namespace) -> str:
+    return "expert" if a.expert else ("synchronous" if a.synchronous else "async")
+
+
+def evaluate(a: argparse.Namespace) -> dict[str, Any]:
+    from dextacwam_ros.ros_env import configure_ros_env
+
+    domain = a.domain_id if a.domain_id is not None else int(os.environ.get("ROS_DOMAIN_ID", 1 + os.getpid() % 100))
+    configure_ros_env(os.environ, domain_id=domain)
+    os.environ["PYTHONUNBUFFERED"] = "1"
+    out = Path(a.out)
+    (out / "episodes").mkdir(parents=True, exist_ok=True)
+    seeds = R.episode_seeds(a.seed, a.episodes)
+    variant = variant_name(a)
+    t0 = time.monotonic()
+    probe = EvalProbe(camera=(a.camera or probe_camera()))
+    episodes: list[R.Episode] = []
+    kept: dict[int, list] = {}
+    try:
+        for i, seed in enumerate(seeds):
+            ep_dir = out / "episodes" / f"ep_{seed:05d}"
+            ep_dir.mkdir(parents=True, exist_ok=True)
+            ep, frames = run_episode(a, probe, i, seed, ep_dir)
+            episodes.append(ep)
+            picked = R.pick_frames([t for t, _ in frames], ep.duration_s, SHEET_FRAMES)
+            sel = [frames[j] for j in picked]
+            if sel:
+                np.savez_compressed(ep_dir / "frames.npz", t_s=np.array([t for t, _ in sel]),
+                                    images=np.stack([img[::2, ::2] for _, img in sel]))
+                kept[i] = sel
+            print(f"[sim-eval] {variant} episode {i + 1}/{len(seeds)} seed {seed}: {ep.status}"
+                  + (f" at {ep.time_to_success_s:.2f} s" if ep.success else "")
+                  + f"; drops {ep.drops}, clamped {ep.clamped_ticks}, idle {ep.idle_ticks}, chunks {ep.chunks}"
+                  + f" ({ep.wall_s:.0f} s wall){'; ' + ep.note[:300] if ep.note else ''}", flush=True)
+    finally:
+        probe.close()
+    figures: dict[str, str] = {}
+    rows = [(R.row_label(e), [(t, img[::2, ::2]) for t, img in kept[e.index]]) for e in R.sheet_episodes(episodes)
+            if e.index in kept]
+    if rows:
+        R.contact_sheet(out / "contact_sheet.png", rows, f"{variant} on {a.task}: head camera, time from the first command")
+        figures["contact_sheet.png"] = f"{variant}: head camera frames of " + " and ".join(
+            "a success" if e.success else "a failure" for e in R.sheet_episodes(episodes) if e.index in kept)
+    policy = ("scripted expert (sim.tasks.PushPlan chunks through the executor)" if a.expert
+              else f"checkpoint {a.checkpoint or SHIPPED + ' (params file default)'}, "
+                   f"{'synchronous (infer, then play the chunk)' if a.synchronous else 'asynchronous'}")
+    report = {
+        "meta": {"variant": variant, "task": a.task, "policy": policy, "checkpoint": None if a.expert else (a.checkpoint or SHIPPED),
+                 "mode": variant, "episodes": len(seeds), "seed": a.seed, "seeds": seeds, "max_s": a.max_s,
+                 "start_timeout_s": a.start_timeout, "params": str(a.params), "overrides": list(a.param),
+                 "domain_id": domain, "wall_s": round(time.monotonic() - t0, 1),
+                 "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}",
+                 "time_base": "simulated seconds (sim_node frames / layout rate); time to success from the first command"},
+        "summary": R.summarise(episodes),
+        "episodes": [e.as_dict() for e in episodes],
+        "figures": figures,
+    }
+    R.write_report(out, report)
+    return report
+
+
+def probe_camera() -> str:
+    from dextacwam_ros.layout import load_layout
+
+    return load_layout().cameras[0]
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    from dextacwam_ros.layout import params_dir
+
+    ap = argparse.ArgumentParser(prog="dextacwam-sim-eval", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--checkpoint", default="", help=f"model checkpoint (default: the params file's, {SHIPPED}); 'none': untrained")
+    ap.add_argument("--task", choices=TASKS, default="push")
+    ap.add_argument("--episodes", type=int, default=10)
+    ap.add_argument("--seed", type=int, default=0, help="episode i runs sim seed SEED + i")
+    ap.add_argument("--out", type=Path, default=Path("out/sim_eval"))
+    ap.add_argument("--synchronous", action="store_true", help="the authors' infer-then-play client (dextacwam-stack --synchronous)")
+    ap.add_argument("--expert", action="store_true", help="no model: the task's scripted plan as chunks through the executor")
+    ap.add_argument("--max-s", type=float, default=10.0, help="simulated seconds after the first command before an episode fails")
+    ap.add_argument("--start-timeout", type=float, default=90.0,
+                    help="wall seconds for the stack to come up, the sim to publish and the first command to reach it")
+    ap.add_argument("--ready-timeout", type=float, default=180.0, help="wall seconds for the inference node to be ready")
+    ap.add_argument("--params", type=Path, default=params_dir() / "stack.yaml", help="ROS 2 params file for every node")
+    ap.add_argument("--camera", default="", help="camera for the contact sheet (default: the layout's first)")
+    ap.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: the environment's, else one per process)")
+    ap.add_argument("-p", "--param", action="append", default=[], metavar="NODE:NAME:=VALUE",
+                    help="extra parameter for one node, e.g. sim_node:camera_height:=120")
+    a = ap.parse_args(argv)
+    if a.episodes < 1:
+        ap.error("--episodes must be >= 1")
+    if a.expert and (a.synchronous or a.checkpoint):
+        ap.error("--expert runs no model: no --checkpoint or --synchronous")
+    return a
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = parse_args(argv)
+    report = evaluate(a)
+    s = report["summary"]
+    lo, hi = s["success_ci95"]
+    print(f"[sim-eval] {report['meta']['variant']}: {s['successes']}/{s['episodes']} successes "
+          f"(95 % CI {lo:.2f}-{hi:.2f}); report {Path(a.out) / 'report.json'}", flush=True)
+    return 1 if s["statuses"]["error"] else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,94 @@
+"""dextacwam-sim-eval end to end: the stack's real nodes over real DDS against sim_node, one episode each.
+
+The expert episode must succeed (the harness's known-good reference); the model episode is not judged on
+success (the shipped model is not trained on sim data), only on producing a report whose counts come from
+the nodes. No wall-clock rate or latency is checked: the episode limit is in simulated time and every wait
+has a generous deadline.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("mujoco")
+
+from dextacwam_ros.sim import eval_report as R  # noqa: E402
+from dextacwam_ros.sim.evaluate import main  # noqa: E402
+
+pytestmark = pytest.mark.timeout(300)  # liveness bound only: a loaded machine starts nodes slowly
+
+SMALL_CAMERA = ["-p", "sim_node:camera_height:=96", "-p", "sim_node:camera_width:=128"]
+COUNTS = ("drops", "clamped_ticks", "idle_ticks", "idle_ticks_warmup", "commands", "chunks")
+
+
+def _report(out: Path) -> dict:
+    report = json.loads((out / "report.json").read_text())
+    assert (out / "summary.md").read_text().startswith("# dextacwam-sim-eval")
+    for key in ("episodes", "successes", "success_rate", "success_ci95", "time_to_success_s", "drops", "clamped_ticks",
+                "idle_ticks", "statuses"):
+        assert key in report["summary"], key
+    return report
+
+
+def _finite_counts(ep: dict) -> None:
+    for k in COUNTS:
+        assert isinstance(ep[k], int) and ep[k] >= 0, (k, ep[k])
+    assert all(isinstance(v, int) and v >= 0 for v in ep["sim"].values()), ep["sim"]
+    assert ep["drops"] == sum(sum(v.values()) for v in ep["drops_by_node"].values())
+
+
+def test_an_expert_push_through_the_stack_succeeds_and_is_reported(tmp_path: Path) -> None:
+    out = tmp_path / "expert"
+    rc = main(["--expert", "--task", "push", "--episodes", "1", "--seed", "7", "--out", str(out), "--max-s", "8", *SMALL_CAMERA])
+    report = _report(out)
+    (ep,) = report["episodes"]
+    assert ep["status"] == "success", ep
+    assert rc == 0
+    s = report["summary"]
+    assert s["episodes"] == 1 and s["successes"] == 1 and s["success_rate"] == 1.0
+    lo, hi = s["success_ci95"]
+    assert lo == pytest.approx(R.wilson(1, 1)[0]) and hi == pytest.approx(1.0)
+    assert 0 < ep["time_to_success_s"] <= 8 and math.isfinite(ep["time_to_success_s"])
+    assert ep["chunks"] >= 1 and ep["commands"] >= 1  # the expert's chunks went through the executor
+    assert ep["goal_error_m"] is not None and ep["goal_error_m"] <= 0.02
+    _finite_counts(ep)
+    assert (out / "contact_sheet.png").stat().st_size > 0
+    assert (out / "episodes" / "ep_00007" / "frames.npz").is_file()
+
+
+def test_a_short_model_episode_produces_the_nodes_counts(tmp_path: Path) -> None:
+    out = tmp_path / "model"
+    main(["--task", "push", "--episodes", "1", "--seed", "3", "--out", str(out), "--max-s", "1.5", *SMALL_CAMERA])
+    report = _report(out)
+    (ep,) = report["episodes"]
+    assert ep["status"] in ("success", "timeout"), ep  # the stack came up and the model's commands reached the sim
+    assert ep["first_command_s"] is not None and ep["chunks"] >= 1 and ep["commands"] >= 1, ep
+    _finite_counts(ep)
+    assert report["meta"]["checkpoint"] and report["meta"]["variant"] == "async"
+    nodes = json.loads((out / "episodes" / "ep_00003" / "latency_values.json").read_text())
+    for node in ("executor_node", "inference_node", "compressor_node", "camera_node", "tactile_node", "sim_node"):
+        assert node in nodes, sorted(nodes)  # every node of the stack reported
+    assert ep["idle_ticks"] == int(float(nodes["executor_node"]["executor.idle_ticks"]))
+
+
+def test_wilson_interval_and_drop_counters() -> None:
+    lo, hi = R.wilson(0, 10)
+    assert lo == 0.0 and hi == pytest.approx(0.2775, abs=1e-4)
+    lo, hi = R.wilson(5, 10)
+    assert (lo, hi) == (pytest.approx(0.2366, abs=1e-4), pytest.approx(0.7634, abs=1e-4))
+    assert R.wilson(10, 10)[1] == pytest.approx(1.0) and all(math.isnan(x) for x in R.wilson(0, 0))
+    nodes = {
+        "camera_node": {"head.dropped": "3", "dropped_messages": "4", "head.rejected_stamp": "1", "camera_to_ingest_ms.p50": "2.0"},
+        "executor_node": {"rejected.TOO_OLD": "2.000", "executor.rejected": "2", "executor.rejected.TOO_OLD": "2"},
+        "sim_node": {"refused.left_ee_target": "5.000", "refused_workspace": "5"},
+        "inference_node": {"refused.tactile_latent.STALE": "1.000", "refused.tactile_latent": "1", "chunks": "9"},
+    }
+    assert R.drop_counters(nodes) == {"camera_node": {"dropped_messages": 4}, "executor_node": {"rejected.TOO_OLD": 2},
+                                      "inference_node": {"refused.tactile_latent.STALE": 1},
+                                      "sim_node": {"refused.left_ee_target": 5}}
+    assert R.episode_seeds(100, 3) == [100, 101, 102]
+    assert R.pick_frames([-0.3, 0.0, 0.4, 1.0, 1.6, 2.0], 2.0, 3) == [1, 3, 5]
