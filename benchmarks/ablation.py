@@ -246,7 +246,10 @@ def run(recipe_path: Path, run_dir: Path, variants: list[str] | None = None, wor
         shared = shared or run_dir / name
     if shared is not None:  # at least one variant trained
         cams = list(recipe.get("dataset", {}).get("cameras", ["head"]))
-        ds = held_out_dataset(run_dir, {k: ev[k] for k in ("count", "duration_s", "seed0", "task")}, cams, workers)
+        ep = {k: ev[k] for k in ("count", "duration_s", "seed0", "task")}
+        if "camera_hw" in recipe["episodes"]:  # held-out episodes rendered as the training ones
+            ep["camera_hw"] = recipe["episodes"]["camera_hw"]
+        ds = held_out_dataset(run_dir, ep, cams, workers)
         for name, entry in report["variants"].items():
             if entry["status"] == "trained":
                 entry.update(evaluate_variant(name, Path(entry["checkpoint"]), ds, shared / "dataset", ev, run_dir))

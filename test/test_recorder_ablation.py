@@ -16,7 +16,6 @@ import pytest
 import yaml
 
 from benchmarks import ablation
-from dextacwam_ros.recorder import make_test_bag
 
 pytestmark = pytest.mark.timeout(1800)  # ~2 CPU-minutes; the wall time depends on the load
 
@@ -48,16 +47,12 @@ def test_targets_say_why_they_are_not_measured():
 def test_ablation_runs_end_to_end_on_micro(tmp_path):
     recipe = yaml.safe_load((ablation.ROOT / "params" / "train_ablation_touch.yaml").read_text())
     recipe.update(model="micro", threads=2)
-    recipe["episodes"].update(count=2, duration_s=3.0)
+    recipe["episodes"].update(count=2, duration_s=3.0, camera_hw=[48, 64])  # small cameras, train and held-out
     recipe["dataset"].update(val_fraction=0.5, anchor_stride=54)
     for k in ("stage0", "stage1", "stage2", "stage3"):
         recipe[k].update(steps=2, batch_size=2)
     recipe["ablation"]["eval"].update(count=1, duration_s=3.0, stride=30, num_steps=2)
     run_dir = tmp_path / "run"
-    e = recipe["episodes"]
-    for seed in range(e["seed0"], e["seed0"] + e["count"]):  # small cameras: the recipe reuses bags it finds
-        make_test_bag(run_dir / "full" / "bags" / f"ep_{seed:05d}", duration_s=3.0, seed=seed, task=e["task"],
-                      camera_hw=(48, 64))
     path = tmp_path / "recipe.yaml"
     path.write_text(yaml.safe_dump(recipe))
     assert ablation.main(["--recipe", str(path), "--run-dir", str(run_dir)]) == 0

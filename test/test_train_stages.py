@@ -27,7 +27,7 @@ RECIPE = {
     "model": "micro",
     "seed": 5,
     "threads": 2,
-    "episodes": {"count": 3, "duration_s": 3.0, "seed0": 7001, "task": "handover"},
+    "episodes": {"count": 3, "duration_s": 3.0, "seed0": 7001, "task": "handover", "camera_hw": [48, 64]},
     "dataset": {"cameras": ["head"], "val_fraction": 0.34, "anchor_stride": 6},
     "stage0": {"steps": 3, "batch_size": 4, "lr": 1.0e-3, "weight_decay": 1.0e-4},
     "stage1": {"steps": 2, "batch_size": 2, "lr": 3.0e-4, "weight_decay": 1.0e-4, "grad_clip": None},
