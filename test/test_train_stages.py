@@ -83,7 +83,7 @@ def test_stages_train_only_their_parts(recipe_run) -> None:
 
 
 def test_stage3_learns_beyond_the_untrained_model(recipe_run) -> None:
-    """Held-out action loss after 80 steps (fresh noise and sigma each step) < 0.8 x the untrained model's."""
+    """Held-out action loss after 40 steps (fresh noise and sigma each step) < 0.8 x the untrained model's (0.55 here)."""
     root, _ = recipe_run
     run = root / "run"
     model = load_checkpoint(sorted((run / "stage2").glob("step_*"))[-1] / "model.safetensors")[0]
@@ -99,7 +99,7 @@ def test_stage3_learns_beyond_the_untrained_model(recipe_run) -> None:
     before = held_out()
     spec = StageSpec(stage=3, trainable=["world_model", "action_expert"],
                      optim=OptimConfig(lr=1e-3, weight_decay=1e-5, warmup_steps=10, grad_clip=1.0),
-                     loss_fn=st.stage3_loss, total_steps=80, checkpoint_every=80, log_every=20, seed=9)
+                     loss_fn=st.stage3_loss, total_steps=40, checkpoint_every=40, log_every=20, seed=9)
     run_stage(spec, model, st.batches(lambda g: train.batch(g, 4, "clean_deploy"), 11), root / "learn",
               progress_bar=False, resume=False)
     model.eval()
