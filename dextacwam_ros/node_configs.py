@@ -23,6 +23,7 @@ from dextacwam_ros.policy.chunk_policy import PolicyParams
 from dextacwam_ros.policy.gate import GateParams
 from dextacwam_ros.policy.loading import ModelSource
 from dextacwam_ros.policy.observation import ObservationParams
+from dextacwam_ros.policy.prediction import PredictionParams
 from dextacwam_ros.replay.config import ReplayParams
 from dextacwam_ros.sim.config import SimParams
 
@@ -34,7 +35,7 @@ COMMON: tuple[tuple[type, str], ...] = ((StackNodeParams, ""),)
 NODE_CONFIGS: dict[str, tuple[tuple[type, str], ...]] = {
     "executor_node": (*COMMON, (ExecutorParams, ""), (ExecutorNodeParams, ""), (SwitchParams, "")),
     "inference_node": (*COMMON, (ModelSource, ""), (PolicyParams, ""), (ObservationParams, ""), (GateParams, ""),
-                       (SchedulerParams, "scheduler."), (SwitchParams, ""), (RTCParams, "rtc.")),
+                       (SchedulerParams, "scheduler."), (SwitchParams, ""), (RTCParams, "rtc."), (PredictionParams, "")),
     "compressor_node": (*COMMON, (ModelSource, ""), (CaptureParams, "")),
     "tactile_node": (*COMMON, (TactileIngestParams, ""), (HealthParamsS, "health.")),
     "camera_node": (*COMMON, (CameraIngestParams, ""),),

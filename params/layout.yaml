@@ -60,6 +60,8 @@ topics:
   chunk_arms: /dextacwam/action_chunk
   chunk_hands: /dextacwam/action_chunk/hands
   chunk_forces: /dextacwam/action_chunk/forces
+  predicted_tactile: /dextacwam/predicted_tactile/{hand}              # inference (optional): a compressed model's predicted hand images
+  predicted_fingertip: /dextacwam/predicted_tactile/{hand}/{finger}   # ... an uncompressed model's, one per fingertip
   ee_target: /{hand}_arm/ee_target
   hand_joint_command: /hands/joint_command
   latency: /dextacwam/latency

@@ -110,6 +110,7 @@ def test_server_requests_latents_serves_a_chunk_and_accounts_for_it() -> None:
     assert len(got) == 1, health.last
     c = got[0].chunk
     assert c.t0_ns == t_obs and c.rel_T.shape == (LAY.chunk_len, len(LAY.hands), 4, 4)
+    assert got[0].model_obs is not None  # what a rollout (policy.prediction) starts from
     snap = lat.snapshot()
     assert lat.counter("chunks_published") == 1 and server.latency_values()["chunks"] == 1
     assert snap["obs_to_chunk_ms.count"] == 1 and snap["request_to_latents_ms.count"] == 1

@@ -48,6 +48,17 @@ def set_fifo(priority: int) -> str:
     return ""
 
 
+def set_normal(nice: int = 10) -> str:
+    """Normal scheduling (SCHED_OTHER) for the calling thread, at this nice value (Linux: per thread), below
+    every real-time thread of its process: for background work in a real-time process. "" when set, else why not."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        os.setpriority(os.PRIO_PROCESS, 0, int(nice))
+    except (PermissionError, OSError, AttributeError) as exc:
+        return f"normal scheduling at nice {int(nice)} refused ({exc})"
+    return ""
+
+
 def apply(kind: str, env: Mapping[str, str] | None = None) -> tuple[int, str]:
     """Apply the requested priority of this kind to the calling thread: (priority, "" or why not)."""
     prio = requested(kind, env)

@@ -5,7 +5,9 @@ assembler; a 10 ms timer asks it whether to request latents from the compressor;
 InferenceServer.serve, which assembles the observation at the latents' stamp, calls ChunkPolicy.infer and
 hands this node the chunk to publish: relative EE poses (MultiDOFJointTrajectory), hand targets
 (JointTrajectory) and predicted fingertip forces (Float32MultiArray), all stamped with the observation
-time.
+time. With `publish_predicted_tactile` the world model's predicted fingertip images of each chunk
+(policy.prediction, on its own thread after the chunk is out) go out as mono8 Images, one topic per
+tactile view, each stamped with its predicted frame's time.
 
 With a vision-only model (tactile_mode "none") the node asks the compressor for nothing: a due request is
 answered from the newest camera frames (ObservationAssembler with tactile=False), and tactile latents that
@@ -29,6 +31,7 @@ from dextacwam_ros.core import se3
 from dextacwam_ros.nodes.common import CHUNK_QOS, SENSOR_QOS, STATE_QOS, StackNode, stamp_ns
 from dextacwam_ros.nodes.runner import run_node
 from dextacwam_ros.policy.chunk_policy import PolicyOutput, load_task  # noqa: F401 - load_task: public here too
+from dextacwam_ros.policy.prediction import PredictedFrame
 from dextacwam_ros.policy.server import InferenceServer, LatentShapeError
 
 
@@ -42,6 +45,7 @@ class InferenceNode(StackNode):
         self.pub_hands = self.create_publisher(JointTrajectory, lay.topic("chunk_hands"), CHUNK_QOS)
         self.pub_forces = self.create_publisher(Float32MultiArray, lay.topic("chunk_forces"), CHUNK_QOS)
         self.pub_request = self.create_publisher(Header, lay.topic("tactile_latent_request"), 10)
+        self.pub_predicted: dict[str, Any] = {}  # predicted fingertip images: one publisher per tactile view
         for v in self.server.obs_params.cameras:
             self.create_subscription(Image, lay.topic("vision", view=v), lambda m, v=v: self._on_vision(v, m), SENSOR_QOS)
         self.create_subscription(Image, lay.topic("tactile_latent"), self._on_latents, SENSOR_QOS)
@@ -127,7 +131,9 @@ class InferenceNode(StackNode):
 
     def _work(self) -> None:
         log = self.get_logger()
-        if self.server.load(self._stop, log.info, log.error):
+        if self.server.load(self._stop, log.info, log.error, self._publish_predicted):
+            for v in [] if self.server.prediction is None else self.server.prediction.views:
+                self.pub_predicted[v.name] = self.create_publisher(Image, v.topic(self.layout), SENSOR_QOS)
             self.server.serve(self._stop, self._publish_chunk)
 
     def _publish_chunk(self, out: PolicyOutput) -> None:
@@ -137,6 +143,11 @@ class InferenceNode(StackNode):
         self.pub_hands.publish(hands)
         self.pub_forces.publish(ma.float_array_to_msg(c.forces.astype(np.float32), ["step", "finger", "wrench"]))
 
+    def _publish_predicted(self, frames: list[PredictedFrame]) -> None:
+        """From the prediction thread: mono8 Images, one topic per tactile view."""
+        for f in frames:
+            self.pub_predicted[f.view.name].publish(ma.array_to_image(f.image, "mono8", f.stamp_ns, frame_id=f.view.frame_id))
+
     def extra_latency_values(self) -> dict[str, Any]:
         return self.server.latency_values()
 
@@ -144,6 +155,7 @@ class InferenceNode(StackNode):
         self._stop.set()
         self.server.wake.set()
         self._worker.join(timeout=1.0)  # runner leaves anyway if it is inside a long model call
+        self.server.close()
 
 
 def main(args: list[str] | None = None) -> int:

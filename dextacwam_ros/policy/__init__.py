@@ -6,5 +6,6 @@
 - `observation`: the inference node's buffered streams -> one observation at the latents' stamp
 - `gate`: when the inference node asks for latents (in flight, timeouts, the synchronous baseline)
 - `chunk_policy`: ChunkPolicy.infer(observation) -> chunk (state, encoding, model, clip, denormalise)
+- `prediction`: optional predicted fingertip images (world-model rollout + VAE decode, own thread)
 - `server`: the inference node's logic between its topics (load, gate, assemble, infer, account)
 """

@@ -74,13 +74,15 @@ class PolicyOutput:
     compute_ms: float                                # encode + world model + action steps
     timings_ms: dict[str, float] = field(default_factory=dict)  # visual_encode, world_model, action_steps
     rtc: RTCInfo | None = None                       # switch_policy rtc only
+    model_obs: Any = None                            # the model Observation the chunk came from (predict_chunk's)
 
 
 class ChunkPolicy:
     """The world-action model behind one narrow call: infer(RawObservation) -> PolicyOutput."""
 
     def __init__(self, layout: Layout, params: PolicyParams, src: ModelSource, cameras: list[str],
-                 switch: SwitchParams | None = None, rtc: RTCParams | None = None) -> None:
+                 switch: SwitchParams | None = None, rtc: RTCParams | None = None, keep_decoder: bool = False) -> None:
+        """keep_decoder: also load the VAE decoder (decoding world-model rollouts, policy.prediction)."""
         from dextacwam_ros.model import ChunkPredictor, NormStats
 
         self.layout = layout
@@ -88,7 +90,7 @@ class ChunkPolicy:
         self.switch = (switch or SwitchParams()).policy
         self.rtc_params = rtc or RTCParams()
         self.cameras = list(cameras)
-        self.model, stats, source = load_world_action_model(src)
+        self.model, stats, source = load_world_action_model(src, keep_decoder=keep_decoder)
         self.cfg = self.model.cfg
         self.predictor = ChunkPredictor(self.model, num_steps=params.num_steps, seed=params.seed,
                                         noise_scale=params.noise_scale)
@@ -196,7 +198,7 @@ class ChunkPolicy:
             self.guide.remember(raw, t_obs_ns, anchors)
         timings = {"world_model": res.timings_ms.get("world_model", float("nan")),
                    "action_steps": res.timings_ms.get("action_steps", float("nan"))}
-        return PolicyOutput(chunk, n_clip, (time.perf_counter() - t0) * 1e3, timings, info)
+        return PolicyOutput(chunk, n_clip, (time.perf_counter() - t0) * 1e3, timings, info, model_obs)
 
 
 def load_task(path: str, task_id: int) -> Any:

@@ -54,21 +54,22 @@ def compute_dtype(name: str, device: str) -> Any:
         raise ValueError(f"dtype must be auto, float32, bfloat16 or float16, got {name!r}") from None
 
 
-def load_world_action_model(src: ModelSource) -> tuple[Any, Any, str]:
-    """(DexTacWAM without the tactile compressor and the VAE decoder, checkpoint stats or None, where
-    it came from), on its device and compute dtype."""
+def load_world_action_model(src: ModelSource, keep_decoder: bool = False) -> tuple[Any, Any, str]:
+    """(DexTacWAM without the tactile compressor and (unless keep_decoder) the VAE decoder, checkpoint stats
+    or None, where it came from), on its device and compute dtype."""
     from dextacwam_ros.model import build_model, load_checkpoint, load_model_config
     from dextacwam_ros.model.checkpoint import skip_parts
 
     set_torch_threads()
+    skips = tuple(p for p in INFERENCE_SKIPS if not (keep_decoder and p == "vae.decoder"))
     stats = None
     if src.has_checkpoint:
         path = resolve_package_file(src.checkpoint)
-        model, stats, info = load_checkpoint(path, strict=True, skip=INFERENCE_SKIPS)
+        model, stats, info = load_checkpoint(path, strict=True, skip=skips)
         source = f"checkpoint {src.checkpoint} ({path}; config {info.config_name}, {info.n_tensors} tensors)"
     else:
         model = build_model(load_model_config(src.model_config), seed=int(src.model_seed))
-        skip_parts(model, INFERENCE_SKIPS)  # as load_checkpoint(skip=...) does
+        skip_parts(model, skips)  # as load_checkpoint(skip=...) does
         source = (f"seeded model from config '{src.model_config}' (seed {src.model_seed}, "
                   "no checkpoint: untrained weights)")
     dtype = compute_dtype(src.dtype, src.device)

@@ -3,7 +3,8 @@
 `InferenceServer` holds the scheduler, the request gate (policy.gate), the observation assembler
 (policy.observation) and the chunk policy (policy.chunk_policy). The node feeds it decoded inputs, asks
 `tick()` every 10 ms whether to publish a latent request, runs `serve()` on its worker thread and
-publishes what `serve()` hands it (the chunk). Counters and stage latencies go to the node's latency sink (`count`, `record`),
+publishes what `serve()` hands it (the chunk, then the optional predicted fingertip images of
+policy.prediction). Counters and stage latencies go to the node's latency sink (`count`, `record`),
 component states to its `set_health(component, level, message, sticky=False)`; levels are the
 diagnostic_msgs levels (msg_adapters.diagnostics). Everything a chunk is measured by is computed here
 (`chunk_latency_values`), so the node only converts messages.
@@ -24,6 +25,7 @@ from dextacwam_ros.policy.chunk_policy import PolicyOutput, PolicyParams
 from dextacwam_ros.policy.gate import GateParams, RequestGate
 from dextacwam_ros.policy.loading import ModelSource
 from dextacwam_ros.policy.observation import NOT_USED, WAITING, ObservationAssembler, ObservationParams, RawObservation
+from dextacwam_ros.policy.prediction import PredictedFrame, PredictionParams, PredictionWorker
 from msg_adapters.diagnostics import ERROR, OK, STALE, WARN
 
 
@@ -72,11 +74,13 @@ class InferenceServer:
         self.src, self.policy_params, self.obs_params = cfg[ModelSource], cfg[PolicyParams], cfg[ObservationParams]
         self.gate_params = cfg[GateParams]
         self.switch_params, self.rtc_params = cfg[SwitchParams], cfg[RTCParams]  # switch_policy: one key for the stack
+        self.prediction_params: PredictionParams = cfg.get(PredictionParams, PredictionParams())
         self.scheduler = InferenceScheduler(layout, cfg[SchedulerParams])
         self.gate = RequestGate(layout, self.scheduler, self.gate_params)
         self.inputs = ObservationAssembler(layout, self.obs_params)
         self.latency, self.set_health, self.now_ns = latency, set_health, now_ns
         self.policy: Any = None
+        self.prediction: PredictionWorker | None = None
         self.wake = threading.Event()
         self.ready = False
         self.set_health("model", WARN, "loading")
@@ -127,13 +131,16 @@ class InferenceServer:
         self.set_health("inference", STALE, f"observation refused: {exc}")
 
     # -- worker ---------------------------------------------------------------------------------
-    def load(self, stop: threading.Event, info: Callable[[str], None], error: Callable[[str], None]) -> bool:
-        """Build/load the model and warm it up; False if that failed (reported: health model ERROR) or stop was set."""
+    def load(self, stop: threading.Event, info: Callable[[str], None], error: Callable[[str], None],
+             publish_predicted: Callable[[list[PredictedFrame]], None] | None = None) -> bool:
+        """Build/load the model and warm it up; False if that failed (reported: health model ERROR) or stop was set.
+        publish_predicted: where the predicted fingertip images go (with publish_predicted_tactile)."""
         from dextacwam_ros.policy.chunk_policy import ChunkPolicy
 
+        pp = self.prediction_params
         try:
             self.policy = ChunkPolicy(self.layout, self.policy_params, self.src, self.obs_params.cameras,
-                                      self.switch_params, self.rtc_params)
+                                      self.switch_params, self.rtc_params, keep_decoder=pp.publish_predicted_tactile)
             info(f"model: {self.policy.source}")
             for ms in self.policy.warm_up(stop):
                 self.scheduler.record_latency(ms)  # seeds the estimate
@@ -145,6 +152,8 @@ class InferenceServer:
             self.set_health("model", ERROR, f"failed to load: {exc}")
             error(f"model load failed: {exc!r}")
             return False
+        if pp.publish_predicted_tactile and publish_predicted is not None:
+            self.prediction = PredictionWorker(self.layout, self.policy, pp, self.latency, self.set_health, publish_predicted)
         self.ready = True
         self.set_health("model", OK, f"ready: {self.policy.source}")
         return True
@@ -196,10 +205,19 @@ class InferenceServer:
             self.latency.record(name, v)
         self.latency.count("chunks_published")
         self.set_health("inference", OK, f"chunk {c.chunk_id}: obs->chunk {values[0][1]:.0f} ms")
+        if self.prediction is not None:  # after the chunk is out: the rollout runs on its own thread
+            self.prediction.offer(out)
 
     def latency_values(self) -> dict[str, Any]:
         """The node's extra /dextacwam/latency values."""
-        return {"ready": self.ready, "mode": self.gate_params.mode, "switch_policy": self.switch_params.switch_policy,
+        out = {"ready": self.ready, "mode": self.gate_params.mode, "switch_policy": self.switch_params.switch_policy,
                "chunks": 0 if self.policy is None else self.policy.chunks,
                "chunks_late": self.scheduler.counters["chunks_late"],
                "latency_estimate_ms": f"{self.scheduler.latency_estimate_ns() / 1e6:.1f}"}
+        if self.prediction is not None:
+            out.update(self.prediction.values())
+        return out
+
+    def close(self, timeout_s: float = 1.0) -> None:
+        if self.prediction is not None:
+            self.prediction.close(timeout_s)
