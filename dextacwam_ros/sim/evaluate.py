@@ -81,7 +81,7 @@ class EvalProbe:
         from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
 
         from dextacwam_ros.layout import load_layout
-        from dextacwam_ros.nodes.common import CHUNK_QOS, DIAG_QOS, SENSOR_QOS, STATE_QOS
+        from dextacwam_ros.nodes.common import CHUNK_QOS, COMMAND_QOS, DIAG_QOS, SENSOR_QOS, STATE_QOS
 
         self.rclpy = rclpy
         self.lay = lay = load_layout()
@@ -95,6 +95,7 @@ class EvalProbe:
         n.create_subscription(DiagnosticArray, lay.topic("latency"), self._on_latency, DIAG_QOS)
         for h in lay.hands:
             n.create_subscription(PoseStamped, lay.topic("ee_pose", hand=h), lambda m, h=h: self._on_pose(h, m), STATE_QOS)
+        n.create_subscription(PoseStamped, lay.topic("ee_target", hand=lay.hands[0]), self._on_target, COMMAND_QOS)
         self.camera_topic = lay.topic("camera_raw", view=camera)
         n.create_subscription(Image, self.camera_topic, self._on_camera, SENSOR_QOS, raw=True)
         self.pub_arms = n.create_publisher(MultiDOFJointTrajectory, lay.topic("chunk_arms"), CHUNK_QOS)
@@ -118,6 +119,7 @@ class EvalProbe:
             self.frames_raw: list[bytes] = []
             self.n_camera = 0
             self.expert: tuple | None = None  # (plan, hand, t_start_ns, hold poses) while an expert episode runs
+            self.commanded = False  # the executor has published an EE target
             self.chunks_sent = 0
 
     def start_expert(self, plan: Any, hand: str, t_start_ns: int, hold: dict[str, np.ndarray]) -> None:
@@ -126,15 +128,26 @@ class EvalProbe:
 
     def _send_expert_chunk(self) -> None:
         with self.lock:
-            expert = self.expert
+            expert, commanded = self.expert, self.commanded
         got = self.common_pose() if expert is not None else None
         if got is None:
             return
         plan, hand, t_start, hold = expert
         t0, anchor = got
+        if not commanded:
+            # the plan's clock starts with the executor's first command: until then (the executor has no EE pose at the
+            # chunk's stamp yet, or the chunk is in flight) every chunk is the plan from its start, so a late first
+            # command does not begin mid-plan (a jump through the cube)
+            t_start = t0
+            with self.lock:
+                self.expert = (plan, hand, t0, hold)
         self.publish_chunk(t0, expert_chunk(plan, hand, t_start, t0, anchor, hold, self.lay))
         with self.lock:
             self.chunks_sent += 1
+
+    def _on_target(self, _msg: Any) -> None:
+        with self.lock:
+            self.commanded = True
 
     def _spin(self) -> None:
         from dextacwam_ros import stack
@@ -359,6 +372,7 @@ def evaluate(a: argparse.Namespace) -> dict[str, Any]:
     seeds = R.episode_seeds(a.seed, a.episodes)
     variant = variant_name(a)
     t0 = time.monotonic()
+    sched = observer_priority()
     probe = EvalProbe(camera=(a.camera or probe_camera()))
     episodes: list[R.Episode] = []
     kept: dict[int, list] = {}
@@ -380,6 +394,7 @@ def evaluate(a: argparse.Namespace) -> dict[str, Any]:
                   + f" ({ep.wall_s:.0f} s wall){'; ' + ep.note[:300] if ep.note else ''}", flush=True)
     finally:
         probe.close()
+        restore_priority(sched)
     figures: dict[str, str] = {}
     rows = [(R.row_label(e), [(t, img[::2, ::2]) for t, img in kept[e.index]]) for e in R.sheet_episodes(episodes)
             if e.index in kept]
@@ -403,6 +418,33 @@ def evaluate(a: argparse.Namespace) -> dict[str, Any]:
     }
     R.write_report(out, report)
     return report
+
+
+def observer_priority() -> tuple[int, int] | None:
+    """This process at the monitor's real-time priority (an observer of the stack; where permitted), set on the main
+    thread before rclpy starts so every thread of it has it. At normal priority on a loaded machine the main thread,
+    preempted while it held the GIL, stalled the probe's thread: the expert's chunks reached the executor over 1.5 s
+    old (refused TOO_OLD). The stack's processes it starts inherit it until they apply their own (stack.NodeSpec).
+    Returns the previous policy and priority, for restore_priority."""
+    from dextacwam_ros import stack
+    from dextacwam_ros.core.realtime import set_fifo
+
+    try:
+        before = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+    except (AttributeError, OSError):
+        return None
+    why = set_fifo(stack.node("monitor_node").process_priority)
+    if why:
+        print(f"[sim-eval] {why}", flush=True)
+    return before
+
+
+def restore_priority(before: tuple[int, int] | None) -> None:
+    if before is not None:
+        try:
+            os.sched_setscheduler(0, before[0], os.sched_param(before[1]))
+        except (PermissionError, OSError):
+            pass
 
 
 def probe_camera() -> str:
@@ -439,9 +481,21 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return a
 
 
+def _on_term(signum: int, _frame: object) -> None:
+    raise SystemExit(128 + signum)  # unwinds through evaluate(): the episode's stack is stopped
+
+
 def main(argv: list[str] | None = None) -> int:
+    import signal
+
     a = parse_args(argv)
-    report = evaluate(a)
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _on_term) if main_thread else None
+    try:
+        report = evaluate(a)
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)
     s = report["summary"]
     lo, hi = s["success_ci95"]
     print(f"[sim-eval] {report['meta']['variant']}: {s['successes']}/{s['episodes']} successes "
