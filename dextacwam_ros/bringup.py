@@ -202,6 +202,27 @@ def replay_topics_param(bag: Path, params_file: Path, overrides: dict[str, list[
     return "topics:=[" + ",".join(f"'{t}'" for t in replay_topics(bag, params_file, overrides)) + "]"
 
 
+# Nodes with no role for a vision-only model (tactile_mode "none"): fingertip ingestion and tactile compression.
+TACTILE_NODES = ("tactile_node", "compressor_node")
+
+
+def vision_only(params_file: Path, overrides: dict[str, list[str]]) -> bool:
+    """True when the inference node's model (its checkpoint's embedded config, no weights read; or its
+    model_config) has no tactile views. A model that cannot be read counts as one with touch (every node
+    starts, and the model nodes report why they cannot load it)."""
+    from dextacwam_ros.core.params import build, fields_of
+    from dextacwam_ros.policy.loading import ModelSource, model_config_of
+
+    data = merge_overrides(params_file, "inference_node", overrides.get("inference_node", []))
+    values = {**((data.get("/**") or {}).get("ros__parameters") or {}), **data["inference_node"]["ros__parameters"]}
+    names = {name for name, _, _ in fields_of(ModelSource)}
+    try:
+        return not model_config_of(build(ModelSource, {k: v for k, v in values.items() if k in names})).has_tactile
+    except Exception as exc:  # noqa: BLE001 - the nodes say what is wrong with it
+        print(f"[bringup] cannot read the inference node's model config ({type(exc).__name__}: {exc})", flush=True)
+        return False
+
+
 class ReadyWatcher:
     """Watches /diagnostics (from this process) for the inference node reporting ready."""
 
@@ -353,6 +374,10 @@ def run(a: argparse.Namespace) -> int:
     try:
         names = list(stack.SPLIT[a.split]) if a.split else [s.name for s in stack.core_nodes()]
         names += [] if a.no_monitor or a.split == "gpu" else ["monitor_node"]
+        if vision_only(a.params, overrides):
+            skipped = [n for n in names if n in TACTILE_NODES]
+            names = [n for n in names if n not in TACTILE_NODES]
+            print(f"[bringup] vision-only model (tactile_mode none): not starting {skipped or 'any tactile node'}", flush=True)
         for name in names:  # the two sides' bridges report under two names (zenoh_bridge_robot, _gpu)
             b.start(name, node_name=f"{name}_{a.split}" if name == "zenoh_bridge" else "")
         print(f"[bringup] started {names} (logs in {a.log_dir})", flush=True)

@@ -32,6 +32,15 @@ class ModelSource:
         return bool(self.checkpoint) and self.checkpoint.lower() != "none"
 
 
+def model_config_of(src: ModelSource) -> Any:
+    """The config of the model a node would run: the checkpoint's embedded config (read without loading any
+    tensor), else model_config's."""
+    from dextacwam_ros.model import load_model_config
+    from dextacwam_ros.model.checkpoint import checkpoint_config
+
+    return checkpoint_config(resolve_package_file(src.checkpoint)) if src.has_checkpoint else load_model_config(src.model_config)
+
+
 def set_torch_threads() -> None:
     """torch threads from $DEXTACWAM_TORCH_THREADS (the node table's torch_threads), where set."""
     import torch

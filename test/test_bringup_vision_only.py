@@ -1,0 +1,58 @@
+"""The bring-up with a vision-only checkpoint (tactile_mode none): it reads the checkpoint's config (no weights)
+and starts no tactile node and no compressor, which would refuse the checkpoint; it says so, and the stack comes
+up and stops cleanly."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+import yaml
+
+from dextacwam_ros.bringup import TACTILE_NODES, vision_only
+from dextacwam_ros.layout import params_dir
+from dextacwam_ros.model import build_model, load_model_config, save_checkpoint
+
+pytestmark = pytest.mark.timeout(600)
+
+PARAMS = params_dir() / "stack.yaml"
+
+
+@pytest.fixture(scope="module")
+def vision_only_ckpt(tmp_path_factory):
+    path = tmp_path_factory.mktemp("ckpt") / "micro_vision_only.safetensors"
+    save_checkpoint(path, build_model(load_model_config("micro").replace(tactile_mode="none"), seed=0))
+    return path
+
+
+def test_vision_only_is_read_from_the_inference_nodes_model(vision_only_ckpt, tmp_path, capsys):
+    assert not vision_only(PARAMS, {})  # the shipped checkpoint has touch
+    assert vision_only(PARAMS, {"inference_node": [f"checkpoint:={vision_only_ckpt}"]})
+    assert not vision_only(PARAMS, {"compressor_node": [f"checkpoint:={vision_only_ckpt}"]})  # the inference node's says
+    cfg = tmp_path / "micro_vision_only.yaml"
+    cfg.write_text(yaml.safe_dump(load_model_config("micro").replace(tactile_mode="none").to_dict()))
+    assert vision_only(PARAMS, {"inference_node": ["checkpoint:=none", f"model_config:={cfg}"]})
+    assert not vision_only(PARAMS, {"inference_node": ["checkpoint:=none", "model_config:=micro"]})
+    # a model that cannot be read: every node starts (and the model nodes report why), the bring-up says so
+    assert not vision_only(PARAMS, {"inference_node": [f"checkpoint:={tmp_path / 'missing.safetensors'}"]})
+    assert "cannot read the inference node's model config" in capsys.readouterr().out
+
+
+def test_bringup_with_a_vision_only_checkpoint_starts_no_tactile_node(vision_only_ckpt, tmp_path):
+    logs = tmp_path / "logs"
+    cmd = [sys.executable, "-m", "dextacwam_ros.bringup", "--checkpoint", str(vision_only_ckpt), "--no-monitor",
+           "--duration", "1", "--log-dir", str(logs), "--domain-id", os.environ["ROS_DOMAIN_ID"],
+           "-p", "inference_node:warmup_runs:=1"]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=500)
+    out = r.stdout + r.stderr
+    why = out + "\n".join(p.read_text()[-2000:] for p in logs.glob("*.log"))
+    assert "inference node ready" in out and "during start-up" not in out and " died " not in out, why
+    # a node that needed SIGKILL after the stop's grace period (a loaded machine) is the only other failure allowed
+    assert r.returncode == 0 or "unclean exits" in out, why
+    started = next(line for line in out.splitlines() if line.startswith("[bringup] started"))
+    assert "vision-only model (tactile_mode none): not starting" in out
+    assert "inference_node" in started and "executor_node" in started and "camera_node" in started
+    for name in TACTILE_NODES:
+        assert name not in started and not (logs / f"{name}.log").exists()
