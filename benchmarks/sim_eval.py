@@ -35,8 +35,11 @@ def run(a: argparse.Namespace) -> None:
     for name, flags in VARIANTS.items():
         t0 = time.monotonic()
         load0 = os.getloadavg()[0]
-        sim_eval(["--task", "push", "--episodes", str(a.episodes), "--seed", str(a.seed), "--max-s", str(a.max_s),
-                  "--out", str(a.run_dir / name), *flags])
+        try:
+            sim_eval(["--task", "push", "--episodes", str(a.episodes), "--seed", str(a.seed), "--max-s", str(a.max_s),
+                      "--out", str(a.run_dir / name), *flags])
+        except Exception as exc:  # noqa: BLE001 - the other variants still run; the doc shows the episodes written
+            print(f"[sim_eval] {name} failed: {type(exc).__name__}: {exc}", flush=True)
         extra = {"load_avg_1min_start": round(load0, 2), "load_avg_1min_end": round(os.getloadavg()[0], 2),
                  "variant_wall_s": round(time.monotonic() - t0, 1)}
         (a.run_dir / name / "bench.json").write_text(json.dumps(extra, indent=1))
@@ -64,8 +67,9 @@ def section(run_dir: Path) -> str:
               "judged frame (sim_node checks every 10 frames). Time to success: simulated seconds from the first command "
               "the sim took to the first success frame. Drops: the nodes' counters of refused or lost messages "
               "(`eval_report.drop_counters`); clamped and idle ticks: the executor's counters (idle: after its warm-up); "
-              "all from each node's last /dextacwam/latency report after the episode, summed over episodes (mean per "
-              "episode in brackets). EE targets refused by the sim: commanded positions outside its workspace box.", ""]
+              "all from each node's first /dextacwam/latency report after the episode (so they cover the episode's whole "
+              "stack run, before the first command too), summed over episodes (mean per episode in brackets). "
+              "EE targets refused by the sim: commanded positions outside its workspace box.", ""]
     lines += ["| variant | statuses | drops by kind (all episodes) | sim late frames | commands (executor ticks after the first chunk) | "
               "wall time, s | load average (1 min) start / end |", "|---|---|---|---|---|---|---|"]
     for n, r in reports.items():

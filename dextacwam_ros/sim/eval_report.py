@@ -4,7 +4,8 @@ An episode is judged by `sim_node` (docs/sim.md): the frame after which its firs
 (`first_command_frame`), the first frame it judged the task a success (`task_success_frame`), both on its
 /dextacwam/latency report. Times are simulated seconds (frames / layout rate), so the machine's load does not
 stretch them. The counts are the nodes' own counters from their last /dextacwam/latency reports after the
-episode ended (`drop_counters` says which ones are drops).
+episode ended, so they cover the episode's whole stack run, the time before the first command included
+(`drop_counters` says which ones are drops).
 """
 
 from __future__ import annotations

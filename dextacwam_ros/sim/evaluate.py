@@ -149,11 +149,7 @@ class EvalProbe:
         with self.lock:
             self.commanded = True
 
-    def _spin(self) -> None:
-        from dextacwam_ros import stack
-        from dextacwam_ros.core.realtime import set_fifo
-
-        set_fifo(stack.node("monitor_node").process_priority)  # an observer, as the monitor (where permitted)
+    def _spin(self) -> None:  # at the process's priority (own_priority)
         try:
             self.executor.spin()
         except Exception:  # noqa: BLE001 - context shut down at close
@@ -333,11 +329,32 @@ def run_episode(a: argparse.Namespace, probe: EvalProbe, index: int, seed: int, 
         status, note = "error", str(exc)
         values = probe.values()
     finally:
-        b.stop(grace_s=5.0)
+        stopped = stop_stack(b)
+        note = "; ".join(x for x in (note, stopped) if x)
         probe_reset_after_stop(probe)
     ep = R.episode_from_counters(index, seed, values, lay.rate_hz, status, time.monotonic() - t_wall, note)
     (ep_dir / "latency_values.json").write_text(json.dumps(values, indent=1, sort_keys=True))
     return ep, frames_rel(frames, values, lay)
+
+
+def stop_stack(b: Any) -> str:
+    """Stop the episode's processes (Bringup.stop: SIGINT, SIGKILL after the grace period). On a machine loaded with
+    real-time work a killed process took longer than the bring-up's 5 s to be reaped: wait for it longer instead of
+    failing the run. Returns a note when that happened."""
+    import subprocess
+
+    try:
+        b.stop(grace_s=5.0)
+        return ""
+    except subprocess.TimeoutExpired as exc:
+        slow = []
+        for c in list(b.children):
+            try:
+                c.proc.wait(timeout=60.0)
+            except subprocess.TimeoutExpired:
+                slow.append(c.name)
+        b.children = []
+        return f"stopping the stack: {exc}" + (f"; still running after 60 s: {slow}" if slow else "")
 
 
 class EpisodeError(RuntimeError):
@@ -372,7 +389,7 @@ def evaluate(a: argparse.Namespace) -> dict[str, Any]:
     seeds = R.episode_seeds(a.seed, a.episodes)
     variant = variant_name(a)
     t0 = time.monotonic()
-    sched = observer_priority()
+    sched = own_priority("inference_node" if a.expert else "monitor_node")
     probe = EvalProbe(camera=(a.camera or probe_camera()))
     episodes: list[R.Episode] = []
     kept: dict[int, list] = {}
@@ -392,13 +409,21 @@ def evaluate(a: argparse.Namespace) -> dict[str, Any]:
                   + (f" at {ep.time_to_success_s:.2f} s" if ep.success else "")
                   + f"; drops {ep.drops}, clamped {ep.clamped_ticks}, idle {ep.idle_ticks}, chunks {ep.chunks}"
                   + f" ({ep.wall_s:.0f} s wall){'; ' + ep.note[:300] if ep.note else ''}", flush=True)
+            if i + 1 < len(seeds):
+                finish(a, out, variant, seeds, episodes, kept, domain, t0, partial=True)  # a run cut short keeps its episodes
     finally:
         probe.close()
         restore_priority(sched)
+    return finish(a, out, variant, seeds, episodes, kept, domain, t0)
+
+
+def finish(a: argparse.Namespace, out: Path, variant: str, seeds: list[int], episodes: list[R.Episode], kept: dict[int, list],
+           domain: int, t0: float, partial: bool = False) -> dict[str, Any]:
+    """Write report.json, summary.md and the contact sheet for the episodes run so far."""
     figures: dict[str, str] = {}
     rows = [(R.row_label(e), [(t, img[::2, ::2]) for t, img in kept[e.index]]) for e in R.sheet_episodes(episodes)
             if e.index in kept]
-    if rows:
+    if rows and not partial:
         R.contact_sheet(out / "contact_sheet.png", rows, f"{variant} on {a.task}: head camera, time from the first command")
         figures["contact_sheet.png"] = f"{variant}: head camera frames of " + " and ".join(
             "a success" if e.success else "a failure" for e in R.sheet_episodes(episodes) if e.index in kept)
@@ -407,7 +432,8 @@ def evaluate(a: argparse.Namespace) -> dict[str, Any]:
                    f"{'synchronous (infer, then play the chunk)' if a.synchronous else 'asynchronous'}")
     report = {
         "meta": {"variant": variant, "task": a.task, "policy": policy, "checkpoint": None if a.expert else (a.checkpoint or SHIPPED),
-                 "mode": variant, "episodes": len(seeds), "seed": a.seed, "seeds": seeds, "max_s": a.max_s,
+                 "mode": variant, "episodes": len(seeds), "episodes_run": len(episodes), "complete": not partial,
+                 "seed": a.seed, "seeds": seeds, "max_s": a.max_s,
                  "start_timeout_s": a.start_timeout, "params": str(a.params), "overrides": list(a.param),
                  "domain_id": domain, "wall_s": round(time.monotonic() - t0, 1),
                  "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}",
@@ -420,12 +446,13 @@ def evaluate(a: argparse.Namespace) -> dict[str, Any]:
     return report
 
 
-def observer_priority() -> tuple[int, int] | None:
-    """This process at the monitor's real-time priority (an observer of the stack; where permitted), set on the main
-    thread before rclpy starts so every thread of it has it. At normal priority on a loaded machine the main thread,
-    preempted while it held the GIL, stalled the probe's thread: the expert's chunks reached the executor over 1.5 s
-    old (refused TOO_OLD). The stack's processes it starts inherit it until they apply their own (stack.NodeSpec).
-    Returns the previous policy and priority, for restore_priority."""
+def own_priority(like: str) -> tuple[int, int] | None:
+    """This process at a stack node's real-time priority (where permitted): the monitor's when it only observes, the
+    inference node's message-thread priority when it sends the expert's chunks in that node's place. Set on the main
+    thread before rclpy starts, so every thread of it has it. At normal priority on a loaded machine the main thread,
+    preempted while it held the GIL, stalled the probe's thread, and at the monitor's the probe fell behind other
+    real-time work: the expert's chunks reached the executor up to 1.5 s old (refused TOO_OLD). The stack's processes it
+    starts inherit it until they apply their own (stack.NodeSpec). Returns the previous policy and priority."""
     from dextacwam_ros import stack
     from dextacwam_ros.core.realtime import set_fifo
 
@@ -433,7 +460,8 @@ def observer_priority() -> tuple[int, int] | None:
         before = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
     except (AttributeError, OSError):
         return None
-    why = set_fifo(stack.node("monitor_node").process_priority)
+    spec = stack.node(like)
+    why = set_fifo(max(spec.process_priority, spec.spin_priority))
     if why:
         print(f"[sim-eval] {why}", flush=True)
     return before
