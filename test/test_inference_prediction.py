@@ -4,6 +4,7 @@ predicted frames' times, rollout + decode, and the worker that runs it after a c
 from __future__ import annotations
 
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -117,10 +118,9 @@ def test_worker_publishes_every_nth_chunk_off_the_caller_thread(policy) -> None:
         assert tid != caller and len(frames) == 2 * 9
         assert all(f.stamp_ns > t_obs and f.image.shape == LAY.image_hw for f in frames)
         assert sorted({f.stamp_ns for f in frames}) == [t_obs + o for o in frame_offsets_ns(LAY, policy.cfg, 9)]
-        for _ in range(100):
-            if lat.counter("predicted_tactile.images_published"):
-                break
-            threading.Event().wait(0.05)
+        deadline = time.monotonic() + 60  # the worker accounts for the rollout after publishing it
+        while "predicted images" not in health["prediction"][1] and time.monotonic() < deadline:
+            time.sleep(0.05)
         assert lat.counter("predicted_tactile.rollouts") == 1 and lat.counter("predicted_tactile.images_published") == 18
         assert lat.snapshot()["predicted_tactile_rollout_ms.count"] == 1
         assert health["prediction"][0] == 0 and "18 predicted images" in health["prediction"][1]

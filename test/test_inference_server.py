@@ -157,7 +157,7 @@ def test_chunk_latency_values_and_rtc_accounting() -> None:
     assert rtc_accounting(out) == (["rtc.no_previous"], [])
 
 
-def test_server_keeps_going_after_stop_during_warm_up() -> None:
+def test_a_stop_during_warm_up_leaves_the_server_not_ready() -> None:
     stop = threading.Event()
     stop.set()
     lat, health = LatencyMonitor(10), Health()
