@@ -70,8 +70,10 @@ def section(run_dir: Path) -> str:
               "all from each node's first /dextacwam/latency report after the episode (so they cover the episode's whole "
               "stack run, before the first command too), summed over episodes (mean per episode in brackets). "
               "EE targets refused by the sim: commanded positions outside its workspace box.", ""]
-    lines += ["| variant | statuses | drops by kind (all episodes) | sim late frames | commands (executor ticks after the first chunk) | "
-              "wall time, s | load average (1 min) start / end |", "|---|---|---|---|---|---|---|"]
+    lines += ["| variant | statuses | episode length after the first command, simulated s: median (range) | "
+              "drops by kind (all episodes; the five largest) | sim late frames | "
+              "commands (executor ticks after the first chunk) | "
+              "wall time, s | load average (1 min) start / end |", "|---|---|---|---|---|---|---|---|"]
     for n, r in reports.items():
         s = r["summary"]
         kinds: dict[str, int] = {}
@@ -79,10 +81,15 @@ def section(run_dir: Path) -> str:
             for node, d in e["drops_by_node"].items():
                 for k, v in d.items():
                     kinds[f"{node} {k}"] = kinds.get(f"{node} {k}", 0) + v
-        kind_s = ", ".join(f"{k}: {v}" for k, v in sorted(kinds.items(), key=lambda kv: -kv[1])) or "none"
+        top = sorted(kinds.items(), key=lambda kv: -kv[1])
+        kind_s = ", ".join(f"{k}: {v}" for k, v in top[:5]) or "none"
+        if len(top) > 5:
+            kind_s += f"; {len(top) - 5} more kinds: {sum(v for _, v in top[5:])}"
         st = ", ".join(f"{k} {v}" for k, v in s["statuses"].items() if v)
         b = bench.get(n, {})
-        lines.append(f"| {n} | {st} | {kind_s} | {s['sim_late_frames']['total']} | {s['commands']['total']} | "
+        durs = sorted(e["duration_s"] for e in r["episodes"] if e["first_command_s"] is not None)
+        dur = f"{durs[len(durs) // 2]:.1f} ({durs[0]:.1f}-{durs[-1]:.1f})" if durs else "n/a"
+        lines.append(f"| {n} | {st} | {dur} | {kind_s} | {s['sim_late_frames']['total']} | {s['commands']['total']} | "
                      f"{r['meta']['wall_s']} | {b.get('load_avg_1min_start', 'n/a')} / {b.get('load_avg_1min_end', 'n/a')} |")
     lines.append("")
     for n in reports:

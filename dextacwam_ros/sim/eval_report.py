@@ -120,6 +120,9 @@ def episode_from_counters(index: int, seed: int, nodes: Mapping[str, Mapping[str
     success = won >= 0 and status != "error"
     if success:
         status = "success"
+    if status == "no_command" and first >= 0:  # decided on an older report (a starved observer): say what the sim counted
+        note = "; ".join(x for x in (note, f"the sim's last report has a first command at frame {first} "
+                                     f"({first / rate_hz:.1f} s after its start)") if x)
     t_succ = (won - max(first, 0)) / rate_hz if success else None
     try:
         err = float(sim.get("task_goal_error_m", "nan"))
