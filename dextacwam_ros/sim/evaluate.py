@@ -264,9 +264,13 @@ def run_episode(a: argparse.Namespace, probe: EvalProbe, index: int, seed: int, 
     lay = probe.lay
     t_wall = time.monotonic()
     report = ep_dir / "stack_report.json"
-    b = bringup.Bringup(a.params, ep_dir / "logs", stack_overrides(a, report))
-    names = [s.name for s in stack.core_nodes() if not (a.expert and s.name in ("inference_node", "compressor_node"))]
-    names.append("monitor_node")
+    overrides = stack_overrides(a, report)
+    b = bringup.Bringup(a.params, ep_dir / "logs", overrides)
+    # the nodes dextacwam-stack starts: no tactile node or compressor for a vision-only model; the expert stands in
+    # for the inference node and needs no compressor
+    skip = set(bringup.TACTILE_NODES) if not a.expert and bringup.vision_only(a.params, overrides) else set()
+    skip |= {"inference_node", "compressor_node"} if a.expert else set()
+    names = [s.name for s in stack.core_nodes() if s.name not in skip] + ["monitor_node"]
     status, note = "timeout", ""
     frames: list = []
     try:
