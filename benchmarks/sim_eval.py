@@ -94,7 +94,7 @@ def section(run_dir: Path) -> str:
     lines.append("")
     for n in reports:
         if (DOCS / "results" / f"sim_eval_{n}.png").is_file():
-            lines += [f"![{n}: head camera, first success and first failure](results/sim_eval_{n}.png)", ""]
+            lines += [f"![{n}: head camera, the first success and the first failure where they exist](results/sim_eval_{n}.png)", ""]
     return "\n".join(lines)
 
 
