@@ -108,9 +108,8 @@ def test_inference_and_camera_faults_hold_then_resume(tmp_path):
         t_cam_back = time.monotonic()
         b.start("camera_node")
         probe.wait_for(_playing_since(probe, t_cam_back), 120, "executor playing after the camera returned")
-        with probe.lock:
-            after = [t for t in probe.chunks if t > t_cam_back]
-        assert after, "no chunk after the camera came back"
+        # the executor plays only a fresh chunk after its hold; its OK can reach this subscriber before that chunk
+        probe.wait_for(lambda: any(t > t_cam_back for t in probe.chunks), 60, "a chunk after the camera came back")
         assert not [c.name for c in b.dead() if c.name != "bag_replay"]
     finally:
         b.stop(grace_s=5.0)
