@@ -71,7 +71,9 @@ def test_blank_finger_short_gap_filled_long_gap_holds_then_recovers(tmp_path):
         assert any(s > short_end_ns for s in chunk_t0), "no chunk from an observation after the filled short gap"
         assert not [d for d in probe.diag if d.name == right and "withheld" in d.message and "unavailable" in d.message], \
             "a filled short gap made the right hand unavailable"
-        assert not b.dead(), [c.name for c in b.dead()]
+        # the replay plays the 10 s bag once: on a slow machine it has ended by now, with exit 0
+        assert not [c.name for c in b.dead() if c.name != "bag_replay"], [c.name for c in b.dead()]
+        assert all(c.proc.returncode == 0 for c in b.dead()), [(c.name, c.proc.returncode) for c in b.dead()]
     finally:
         b.stop(grace_s=5.0)
         probe.close()
