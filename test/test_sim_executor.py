@@ -16,7 +16,9 @@ import pytest
 pytest.importorskip("mujoco")
 
 import msg_adapters as ma  # noqa: E402
+from dextacwam_ros import stack  # noqa: E402
 from dextacwam_ros.core import se3  # noqa: E402
+from dextacwam_ros.core.realtime import set_fifo  # noqa: E402
 from dextacwam_ros.layout import load_layout, params_dir  # noqa: E402
 from dextacwam_ros.nodes.runner import PARENT_PID_ENV  # noqa: E402
 from dextacwam_ros.sim.tasks import PushPlan, seeded_cube_start  # noqa: E402
@@ -27,23 +29,27 @@ SEED = 7
 pytestmark = pytest.mark.timeout(240)  # liveness bound only
 
 
-def _start(module: str, *ros_args: str) -> subprocess.Popen:
+def _start(module: str, log: Path, *ros_args: str) -> subprocess.Popen:
+    # output to a file, not a pipe: a pipe nobody reads until the end fills up (64 KiB) when a loaded machine
+    # makes the nodes log more, and then blocks the node in its next write
     env = dict(os.environ, **{PARENT_PID_ENV: str(os.getpid())})
-    return subprocess.Popen([sys.executable, "-m", module, "--ros-args", *ros_args], cwd=ROOT, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    with open(log, "wb") as fh:
+        return subprocess.Popen([sys.executable, "-m", module, "--ros-args", *ros_args], cwd=ROOT, env=env,
+                                stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
 
 
-def _stop(p: subprocess.Popen) -> str:
+def _stop(p: subprocess.Popen, log: Path) -> str:
     if p.poll() is None:
         os.killpg(p.pid, signal.SIGINT)
     try:
-        return p.communicate(timeout=30)[0]
+        p.wait(timeout=30)
     except subprocess.TimeoutExpired:
         os.killpg(p.pid, signal.SIGKILL)
-        return p.communicate()[0]
+        p.wait()
+    return log.read_text(errors="replace")
 
 
-def test_a_scripted_push_through_the_executor_succeeds_in_the_sim() -> None:
+def test_a_scripted_push_through_the_executor_succeeds_in_the_sim(tmp_path) -> None:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PoseStamped
@@ -81,10 +87,17 @@ def test_a_scripted_push_through_the_executor_succeeds_in_the_sim() -> None:
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
     stop = threading.Event()
-    spinner = threading.Thread(target=lambda: [ex.spin_once(timeout_sec=0.05) for _ in iter(stop.is_set, True)])
+
+    def spin() -> None:
+        set_fifo(stack.node("monitor_node").process_priority)  # as the stack tests' probes: ahead of normal jobs
+        while not stop.is_set():
+            ex.spin_once(timeout_sec=0.05)
+
+    spinner = threading.Thread(target=spin)
     spinner.start()
-    executor = _start("dextacwam_ros.nodes.executor_node", "--params-file", str(params_dir() / "stack.yaml"))
-    sim = _start("dextacwam_ros.nodes.sim_node", "-p", f"seed:={SEED}", "-p", "task:=push",
+    logs = {n: tmp_path / f"{n}.log" for n in ("executor_node", "sim_node")}
+    executor = _start("dextacwam_ros.nodes.executor_node", logs["executor_node"], "--params-file", str(params_dir() / "stack.yaml"))
+    sim = _start("dextacwam_ros.nodes.sim_node", logs["sim_node"], "-p", f"seed:={SEED}", "-p", "task:=push",
                  "-p", "camera_height:=48", "-p", "camera_width:=64")
     outs = {}
     try:
@@ -119,8 +132,8 @@ def test_a_scripted_push_through_the_executor_succeeds_in_the_sim() -> None:
             msgs, targets = list(task_msgs), n_targets[0]
         print(f"\nplan {plan.duration_s:.1f} s; success after {time.monotonic() - t_ready:.1f} s; {targets} executor targets")
     finally:
-        outs["sim_node"] = _stop(sim)
-        outs["executor_node"] = _stop(executor)
+        outs["sim_node"] = _stop(sim, logs["sim_node"])
+        outs["executor_node"] = _stop(executor, logs["executor_node"])
         stop.set()
         spinner.join(timeout=5)
         ex.shutdown()
@@ -128,7 +141,7 @@ def test_a_scripted_push_through_the_executor_succeeds_in_the_sim() -> None:
         rclpy.try_shutdown(context=ctx)
     assert targets > 30, (targets, outs["executor_node"][-2000:])
     assert msgs and msgs[0].endswith(": not yet"), msgs[:3]  # the cube started away from the goal
-    assert msgs[-1] == "push: success", (msgs[-3:], outs["sim_node"][-2000:])
+    assert msgs[-1] == "push: success", (msgs[-3:], outs["sim_node"][-2000:], outs["executor_node"][-3000:])
     assert sim.returncode == 0 and executor.returncode == 0, outs
 
 
