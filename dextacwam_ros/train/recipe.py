@@ -62,29 +62,31 @@ def _stage(d: dict[str, Any], where: str) -> StageCfg:
         raise TrainConfigError(f"{where}: {exc}") from None
 
 
-def _make_bag(args: tuple[str, str, float, int, tuple[int, int]]) -> str:
+def _make_bag(args: tuple[str, str, float, int, tuple[int, int] | None]) -> str:
     from dextacwam_ros.recorder.episode import make_episode_bag
 
     out, task, duration, seed, camera_hw = args
-    make_episode_bag(Path(out), task=task, duration_s=duration, seed=seed, camera_hw=camera_hw, progress=False)
+    size = {"camera_hw": camera_hw} if camera_hw else {}  # else the recorder's own default
+    make_episode_bag(Path(out), task=task, duration_s=duration, seed=seed, progress=False, **size)
     return out
 
 
 def generate_episodes(root: Path, cfg: dict[str, Any], workers: int) -> list[Path]:
     """Recorder episodes with seeds seed0 .. seed0+count-1 (disjoint from the demo bag's seed 0), cameras
-    rendered at camera_hw (H, W; default the recorder's 240x320, resized to the model's image size later)."""
+    rendered at camera_hw (H, W; default: the recorder's size; the dataset resizes to the model's image size)."""
     seed0, n = int(cfg["seed0"]), int(cfg["count"])
     if seed0 <= 0:
         raise TrainConfigError("episodes.seed0 must be > 0: seed 0 is the bundled demo bag")
-    hw = cfg.get("camera_hw", (240, 320))
-    if not (isinstance(hw, (list, tuple)) and len(hw) == 2 and all(isinstance(x, int) and x > 0 for x in hw)):
+    hw = cfg.get("camera_hw")
+    if hw is not None and not (isinstance(hw, (list, tuple)) and len(hw) == 2
+                               and all(isinstance(x, int) and x > 0 for x in hw)):
         raise TrainConfigError(f"episodes.camera_hw must be [H, W] (positive integers), got {hw!r}")
     jobs = []
     for i in range(n):
         out = root / f"ep_{seed0 + i:05d}"
         if not (out / "metadata.yaml").is_file():
             jobs.append((str(out), str(cfg.get("task", "handover")), float(cfg["duration_s"]), seed0 + i,
-                         (int(hw[0]), int(hw[1]))))
+                         (int(hw[0]), int(hw[1])) if hw else None))
     if jobs:
         root.mkdir(parents=True, exist_ok=True)
         with mp.get_context("spawn").Pool(max(1, workers)) as pool:
