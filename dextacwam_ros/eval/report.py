@@ -109,7 +109,8 @@ def _arm_mean(per_step: Mapping[str, Sequence[float]], key: str, hands: Sequence
 
 
 # ---- markdown ------------------------------------------------------------------------------------------------
-def _fmt(v: Any, digits: int = 4) -> str:
+def fmt_value(v: Any, digits: int = 4) -> str:
+    """A number for a markdown table: `digits` significant digits, "n/a" for None or a non-finite float."""
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "n/a"
     if isinstance(v, float):
@@ -153,15 +154,15 @@ def markdown_summary(report: Mapping[str, Any]) -> str:
         lines += ["| method | " + " | ".join(wins) + " | all |", "|---" * (len(wins) + 2) + "|"]
         for m, s in act.items():
             bh = s.get("by_horizon", {})
-            row = [_fmt(bh.get(w, {}).get("mse")) for w in wins] + [_fmt(s.get("overall", {}).get("mse"))]
+            row = [fmt_value(bh.get(w, {}).get("mse")) for w in wins] + [fmt_value(s.get("overall", {}).get("mse"))]
             lines.append(f"| {m} | " + " | ".join(row) + " |")
         lines += ["", "Whole chunk, raw units:", ""]
         cols = [f"pos {h} (mm)" for h in hands] + [f"rot {h} (deg)" for h in hands] + ["hand MAE (rad)", "decode fails"]
         lines += ["| method | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
         for m, s in act.items():
             o = s.get("overall", {})
-            row = [_fmt(o.get(f"pos_err_mm/{h}")) for h in hands] + [_fmt(o.get(f"rot_err_deg/{h}")) for h in hands]
-            row += [_fmt(o.get("hand_mae_rad")), str(s.get("pose_decode_failures", 0))]
+            row = [fmt_value(o.get(f"pos_err_mm/{h}")) for h in hands] + [fmt_value(o.get(f"rot_err_deg/{h}")) for h in hands]
+            row += [fmt_value(o.get("hand_mae_rad")), str(s.get("pose_decode_failures", 0))]
             lines.append(f"| {m} | " + " | ".join(row) + " |")
         lines.append("")
     lines += _world_model_lines(report.get("world_model") or {})
@@ -187,7 +188,7 @@ def _world_model_lines(wm: Mapping[str, Any]) -> list[str]:
         lines += ["|---|---|---|---|---|---|---|"]
         for g, v in lat.items():
             keys = ("cosine", "nmse", "copy_last_cosine", "copy_last_nmse", "error_ratio_vs_copy_last")
-            lines.append(f"| {g} | {v.get('n_windows')} | " + " | ".join(_fmt(v.get(k)) for k in keys) + " |")
+            lines.append(f"| {g} | {v.get('n_windows')} | " + " | ".join(fmt_value(v.get(k)) for k in keys) + " |")
         lines.append("")
     con = wm.get("contact_flow_space", {})
     if con:
@@ -198,9 +199,9 @@ def _world_model_lines(wm: Mapping[str, Any]) -> list[str]:
         lines += ["| source | precision | recall | F1 | fingers with contact | P / R / F1 (authors' convention) |"]
         lines += ["|---|---|---|---|---|---|"]
         for k, v in con.items():
-            auth = " / ".join(_fmt(v.get(x)) for x in ("precision_mean_authors", "recall_mean_authors", "f1_authors"))
+            auth = " / ".join(fmt_value(v.get(x)) for x in ("precision_mean_authors", "recall_mean_authors", "f1_authors"))
             lines.append(
-                f"| {k} | {_fmt(v.get('precision_mean'))} | {_fmt(v.get('recall_mean'))} | {_fmt(v.get('f1'))} | "
+                f"| {k} | {fmt_value(v.get('precision_mean'))} | {fmt_value(v.get('recall_mean'))} | {fmt_value(v.get('f1'))} | "
                 f"{v.get('fingers_with_contact')}/{v.get('fingers')} | {auth} |"
             )
         lines.append("")
@@ -212,9 +213,9 @@ def _world_model_lines(wm: Mapping[str, Any]) -> list[str]:
             pair = v.get("paired_model_minus_copy_last", {})
             ci = pair.get("ci95") or [None, None]
             for src, per_view in v.get("per_view", {}).items():
-                views = ", ".join(f"{c} {_fmt(x)}" for c, x in per_view.items())
+                views = ", ".join(f"{c} {fmt_value(x)}" for c, x in per_view.items())
                 tail = (
-                    f"{_fmt(pair.get('mean_diff'))} | [{_fmt(ci[0])}, {_fmt(ci[1])}] | {pair.get('n_episodes')}"
+                    f"{fmt_value(pair.get('mean_diff'))} | [{fmt_value(ci[0])}, {fmt_value(ci[1])}] | {pair.get('n_episodes')}"
                     if src == "model"
                     else " | | "
                 )
@@ -237,15 +238,15 @@ def _tactile_lines(tac: Mapping[str, Any]) -> list[str]:
         if not v:
             continue
         pre, post = v.get("pre_fusion") or {}, v.get("post_fusion") or {}
-        auth = f"{_fmt(pre.get('recall_mean_authors'))} / {_fmt(post.get('recall_mean_authors'))}"
+        auth = f"{fmt_value(pre.get('recall_mean_authors'))} / {fmt_value(post.get('recall_mean_authors'))}"
         cells = [
-            _fmt(pre.get("recall_mean")),
-            _fmt(post.get("recall_mean")),
-            _fmt(v.get("retention")),
-            _fmt(post.get("precision_mean")),
-            _fmt(post.get("f1")),
+            fmt_value(pre.get("recall_mean")),
+            fmt_value(post.get("recall_mean")),
+            fmt_value(v.get("retention")),
+            fmt_value(post.get("precision_mean")),
+            fmt_value(post.get("f1")),
             auth,
-            _fmt(v.get("retention_authors")),
+            fmt_value(v.get("retention_authors")),
         ]
         lines.append(f"| {key} | " + " | ".join(cells) + " |")
     lines.append("")

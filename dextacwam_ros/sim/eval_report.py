@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from dextacwam_ros.eval.report import jsonable, write_json
+from dextacwam_ros.eval.report import fmt_value, jsonable, write_json
 
 STATUSES = ("success", "timeout", "no_command", "error")
 
@@ -234,11 +234,7 @@ def sheet_episodes(episodes: Sequence[Episode]) -> list[Episode]:
 
 # ---- report files ----------------------------------------------------------------------------------------------
 def _fmt(v: Any, digits: int = 3) -> str:
-    if v is None or (isinstance(v, float) and not math.isfinite(v)):
-        return "n/a"
-    if isinstance(v, float):
-        return f"{v:.{digits}g}"
-    return str(v)
+    return fmt_value(v, digits)
 
 
 def table_row(name: str, s: Mapping[str, Any]) -> str:
