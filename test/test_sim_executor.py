@@ -17,10 +17,10 @@ pytest.importorskip("mujoco")
 
 import msg_adapters as ma  # noqa: E402
 from dextacwam_ros import stack  # noqa: E402
-from dextacwam_ros.core import se3  # noqa: E402
 from dextacwam_ros.core.realtime import set_fifo  # noqa: E402
 from dextacwam_ros.layout import load_layout, params_dir  # noqa: E402
 from dextacwam_ros.nodes.runner import PARENT_PID_ENV  # noqa: E402
+from dextacwam_ros.sim.evaluate import expert_chunk  # noqa: E402
 from dextacwam_ros.sim.tasks import PushPlan, seeded_cube_start  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -110,7 +110,6 @@ def test_a_scripted_push_through_the_executor_succeeds_in_the_sim(tmp_path) -> N
             T_start = {h: poses[h][t_start] for h in LAY.hands}
         plan = PushPlan(seeded_cube_start(SEED, LAY), T_start[LAY.hands[0]][:3, 3])
         t_ready = time.monotonic()
-        steps = np.arange(LAY.chunk_len) / LAY.rate_hz
         deadline = time.monotonic() + plan.duration_s * 4 + 30
         while time.monotonic() < deadline:
             with lock:
@@ -119,11 +118,8 @@ def test_a_scripted_push_through_the_executor_succeeds_in_the_sim(tmp_path) -> N
                 done = any(msg.endswith(": success") for msg in task_msgs)
             if done:
                 break
-            tau = (t0 - t_start) / 1e9
-            rel = np.empty((LAY.chunk_len, len(LAY.hands), 4, 4))
-            for k, dt in enumerate(steps):
-                rel[k, 0] = se3.relative(anchor[LAY.hands[0]], plan.target(tau + dt))
-                rel[k, 1] = se3.relative(anchor[LAY.hands[1]], T_start[LAY.hands[1]])  # the other hand holds still
+            # the first hand follows the plan, the other holds still
+            rel = expert_chunk(plan, LAY.hands[0], t_start, t0, anchor, T_start, LAY)
             arms, hands = ma.chunk_to_msgs(t0, rel, np.zeros((LAY.chunk_len, len(LAY.hand_joint_names))), LAY)
             pub_arms.publish(arms)
             pub_hands.publish(hands)
