@@ -13,12 +13,17 @@ A variant whose config the model does not accept is reported as not supported, w
 Evaluation: `dextacwam-eval` on the held-out dataset (every episode in the validation split, refused if one is a
 training bag) for the overall figures, and the same predictor and metrics (`eval.metrics.action_step_errors`) on
 the windows whose anchor lies in a contact phase (`contact_phase_anchors`).
+
+Rerunning the same command after an interruption redoes nothing that finished: the recipe resumes every stage
+from its last checkpoint, and a variant's evaluation is read back from RUN/eval/<variant>/ablation_entry.json
+while its checkpoint's content and the evaluation settings are unchanged (`cached_evaluation`).
 """
 
 from __future__ import annotations
 
 import argparse
 import copy
+import hashlib
 import json
 import logging
 import math
@@ -212,6 +217,41 @@ def evaluate_variant(name: str, checkpoint: Path, ds: Path, train_ds: Path, ev: 
             "eval_wall_s": round(time.perf_counter() - t0, 1)}
 
 
+def checkpoint_digest(path: Path) -> str:
+    """SHA-256 of a safetensors file's content (metadata, tensor names, dtypes, shapes and bytes), not of its
+    bytes: the writer orders the header's metadata differently from one save to the next."""
+    from safetensors import safe_open
+
+    h = hashlib.sha256()
+    with safe_open(str(path), framework="pt") as f:
+        h.update(json.dumps(f.metadata() or {}, sort_keys=True).encode())
+        for k in sorted(f.keys()):
+            t = f.get_tensor(k).contiguous().reshape(-1)
+            h.update(f"{k} {t.dtype} {list(f.get_slice(k).get_shape())}".encode())
+            h.update(t.view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+    return h.hexdigest()
+
+
+def cached_evaluation(name: str, checkpoint: Path, ds: Path, train_ds: Path, ev: dict[str, Any],
+                      run_dir: Path) -> dict[str, Any]:
+    """evaluate_variant, reused from RUN/eval/<name>/ablation_entry.json when that was written for the same
+    checkpoint content (`checkpoint_digest`) and evaluation settings: a rerun after an interruption (the recipe
+    resumes each stage and writes the same checkpoint again) evaluates only what it has not."""
+
+    key = {"checkpoint_sha256": checkpoint_digest(checkpoint), "eval": ev}
+    path = run_dir / "eval" / name / "ablation_entry.json"
+    if path.is_file():
+        old = json.loads(path.read_text())
+        if old.get("key") == json.loads(json.dumps(key)):
+            log.info("variant %s: evaluation reused from %s", name, path)
+            return old["entry"]
+        log.info("variant %s: evaluated again: %s changed since %s", name,
+                 [k for k in key if old.get("key", {}).get(k) != json.loads(json.dumps(key))[k]], path)
+    entry = evaluate_variant(name, checkpoint, ds, train_ds, ev, run_dir)
+    path.write_text(json.dumps({"key": key, "entry": entry}, indent=2))
+    return entry
+
+
 def run(recipe_path: Path, run_dir: Path, variants: list[str] | None = None, workers: int = 2) -> dict[str, Any]:
 
     recipe = yaml.safe_load(Path(recipe_path).read_text())
@@ -252,7 +292,7 @@ def run(recipe_path: Path, run_dir: Path, variants: list[str] | None = None, wor
         ds = held_out_dataset(run_dir, ep, cams, workers)
         for name, entry in report["variants"].items():
             if entry["status"] == "trained":
-                entry.update(evaluate_variant(name, Path(entry["checkpoint"]), ds, shared / "dataset", ev, run_dir))
+                entry.update(cached_evaluation(name, Path(entry["checkpoint"]), ds, shared / "dataset", ev, run_dir))
     report["targets"] = check_targets(report["variants"])
     report["wall_s"] = round(time.perf_counter() - t_all, 1)
     (run_dir / "ablation_report.json").write_text(json.dumps(report, indent=2))

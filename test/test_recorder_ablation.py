@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -44,7 +45,7 @@ def test_targets_say_why_they_are_not_measured():
     assert ablation.check_targets(v)[ablation.TARGETS[1]].startswith("NOT met")
 
 
-def test_ablation_runs_end_to_end_on_micro(tmp_path):
+def test_ablation_runs_end_to_end_on_micro(tmp_path, monkeypatch):
     recipe = yaml.safe_load((ablation.ROOT / "params" / "train_ablation_touch.yaml").read_text())
     recipe.update(model="micro", threads=2)
     recipe["episodes"].update(count=2, duration_s=3.0, camera_hw=[48, 64])  # small cameras, train and held-out
@@ -83,6 +84,19 @@ def test_ablation_runs_end_to_end_on_micro(tmp_path):
     assert "| vision_only |" in text and "not supported" not in text and ablation.TARGETS[0] in text
     assert ablation.VISION_ONLY_NOTE in text
     assert not rep["targets"][ablation.TARGETS[0]].startswith("not measured: vision_only")
+    # a rerun (after an interruption) trains and evaluates nothing again: the stages resume at their last step
+    # and each variant's evaluation is read back for the unchanged checkpoint
+    calls = []
+    monkeypatch.setattr(ablation, "evaluate_variant", lambda *a, **k: calls.append(a[0]) or {})
+    assert ablation.main(["--recipe", str(path), "--run-dir", str(run_dir)]) == 0
+    again = json.loads((run_dir / "ablation_report.json").read_text())
+    assert calls == []
+    assert {n: v["contact_phase"] for n, v in again["variants"].items()} == \
+        {n: v["contact_phase"] for n, v in rep["variants"].items()}
+    ev2 = {**again["eval"], "stride": again["eval"]["stride"] + 1}  # other settings: evaluated again
+    ablation.cached_evaluation("full", Path(e["checkpoint"]), run_dir / "eval" / "dataset", run_dir / "full" / "dataset",
+                               ev2, run_dir)
+    assert calls == ["full"]
 
 
 def test_plan_says_which_variants_the_model_config_accepts(tmp_path):
