@@ -37,11 +37,10 @@ def main(argv: list[str] | None = None) -> int:
     from dextacwam_ros.ros_env import configure_ros_env
 
     configure_ros_env(domain_id=int(os.environ.get("DEXTACWAM_TEST_DOMAIN", 1 + os.getpid() % 100)))
-    from msg_fuzz_driver import HEALTH_HOLD, NODES, FuzzDriver, FuzzProbe, FuzzTally
-    from stack_harness import DEMO_BAG, model_ready, replay_args, start_stack
+    from msg_fuzz_driver import HEALTH_HOLD, NODES, FuzzDriver, FuzzProbe, fuzz_stopped_stack, resume_bag
+    from stack_harness import start_stack
 
-    import msg_adapters as ma
-    from benchmarks.msg_fuzz import LatentGeometry, MsgFuzzer, plan, subscriptions
+    from benchmarks.msg_fuzz import LatentGeometry, MsgFuzzer, subscriptions
     from dextacwam_ros.model.config import load_model_config
 
     cfg = load_model_config("tiny_head")
@@ -51,54 +50,25 @@ def main(argv: list[str] | None = None) -> int:
         b = start_stack(Path(tmp), overrides=HEALTH_HOLD)
         b.start("monitor_node")
         probe = FuzzProbe()
-        lay = probe.lay
-        targets = subscriptions(lay, ("head",), latent)
-        driver = FuzzDriver(probe, targets, MsgFuzzer(lay, latent, seed=args.seed))
-        exec_name, infer_name = "dextacwam/executor_node/executor", "dextacwam/inference_node/inference"
+        targets = subscriptions(probe.lay, ("head",), latent)
+        driver = FuzzDriver(probe, targets, MsgFuzzer(probe.lay, latent, seed=args.seed))
         try:
-            probe.wait_for(model_ready(probe), 300, "inference node ready")
-            b.start("bag_replay", replay_args(DEMO_BAG, "loop:=true"))
-            probe.wait_for(lambda: len(probe.commands) > 30, 120, "commands flowing")
-            driver.wait_connected()
-            b.stop(names=["bag_replay"])
-            t_stop, t_stop_ns = time.monotonic(), probe.now_ns()
-
-            def quiet() -> bool:
-                last = max([t_stop, *probe.chunks])
-                return (any(d.name == exec_name and d.level == ma.ERROR and d.t > last for d in probe.diag)
-                        and any(d.name == infer_name and d.level == ma.STALE and d.t > last for d in probe.diag))
-
-            probe.wait_for(quiet, 60, "the stack idle after the bag stopped")
-            t_bad, t_bad_ns = time.monotonic(), probe.now_ns()
-            driver.settle(t_bad)
-            keys = sorted({(c.node, c.counter) for t in targets for c in t.consumers})
-            before = driver.totals(keys)
-            waves = plan(targets, rounds=args.rounds)
-            tally = driver.run(waves, FuzzTally())
-            t_end, t_end_ns = time.monotonic(), probe.now_ns()
-            driver.settle(t_end)
-            after = driver.totals(keys)
-            with probe.lock:  # by the stack's own stamps (chunk t_obs, command tick times)
-                chunks_during = sum(1 for s in probe.chunk_stamps if s > t_stop_ns)
-                held = [q for (_, q), s in zip(probe.commands, probe.command_stamps, strict=True) if t_bad_ns < s <= t_end_ns]
-            changed = sum(1 for q in held if not np.array_equal(held[0], q))
-            dead_fuzz = [c.name for c in b.dead()]
-            t_resume = time.monotonic()
-            b.start("bag_replay", replay_args(DEMO_BAG, "loop:=true"))
+            fz = fuzz_stopped_stack(b, probe, driver, targets, rounds=args.rounds, ready_s=300, flow_s=120)
             try:
-                probe.wait_for(lambda: sum(1 for t in probe.chunks if t > t_resume) >= 2, 120, "chunks after the fuzz")
+                t_resume = resume_bag(b, probe, ok_s=120, chunks_s=120)
                 resumed = True
             except AssertionError:
-                resumed = False
+                t_resume, resumed = fz.t_end, False
             with probe.lock:
                 cmds_after = [q for t, q in probe.commands if t > t_resume]
-            alive_reporting = [n for n in NODES if probe.latency_t.get(n, 0.0) > t_end]
+            alive_reporting = [n for n in NODES if probe.latency_t.get(n, 0.0) > fz.t_end]
         finally:
             b.stop(grace_s=5.0)
             probe.close()
     wall = time.perf_counter() - t_wall
-    miscount = {f"{n} {c}*": (after[(n, c)] - before[(n, c)], tally.expected[(n, c)]) for n, c in keys
-                if after[(n, c)] - before[(n, c)] != tally.expected[(n, c)]}
+    tally = fz.tally
+    miscount = {f"{n} {c}*": v for (n, c), v in fz.miscounted().items()}
+    chunks_during, held, changed, dead_fuzz = len(fz.chunks_during), fz.held, len(fz.changed()), fz.dead
     by_node_class: dict[str, Counter] = {}
     for (node, cls), moved in tally.counted.items():
         by_node_class.setdefault(node, Counter())[cls] += int(sum(moved.values()))

@@ -5,6 +5,11 @@ stack publishes on the same topics, survives malformed diagnostics and notes whe
 reported on /dextacwam/latency. `FuzzDriver.run(waves)` publishes the waves group by group (no two
 messages of a group are counted by the same counter of the same node) and, for every message, waits
 until each consumer counted it and reported the component on /diagnostics.
+
+`fuzz_stopped_stack` and `resume_bag` are the phases the CI test (test_stack_msg_fuzz.py) and the
+benchmark (benchmarks/bench_msg_fuzz.py) share: the demo bag plays until commands flow and stops, only
+fuzzed input arrives, then the bag plays again. The test asserts on the `FuzzSession`, the benchmark
+reports it.
 """
 
 from __future__ import annotations
@@ -15,11 +20,14 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from stack_harness import Probe
+import numpy as np
+from stack_harness import DEMO_BAG, Probe, model_ready, replay_args
 
 import msg_adapters as ma
 from benchmarks.msg_fuzz import FUZZ_FRAME, Case, MsgFuzzer, Target, build_rclpy
 
+EXEC = "dextacwam/executor_node/executor"
+INFER = "dextacwam/inference_node/inference"
 NODES = ("camera_node", "tactile_node", "compressor_node", "inference_node", "executor_node", "monitor_node")
 # a refused message's ERROR stays on /diagnostics this long (s), so an observer that drops a few
 # /diagnostics messages under load still sees it
@@ -202,3 +210,82 @@ class FuzzDriver:
             self.probe.wait_for(lambda: not missing(), timeout_s, "a /dextacwam/latency report from every node")
         except AssertionError as exc:
             raise AssertionError(f"no /dextacwam/latency report after the mark from {missing()}") from exc
+
+
+@dataclass
+class FuzzSession:
+    """What one fuzz phase sent, what the stack counted and what it commanded meanwhile."""
+
+    tally: FuzzTally
+    keys: list[tuple[str, str]]  # (node, counter prefix) of every consumer
+    before: dict[tuple[str, str], float]
+    after: dict[tuple[str, str], float]
+    t_stop_ns: int  # the bag stopped (probe clock)
+    t_bad_ns: int  # the hold after the bag's last chunk was seen; from here only fuzzed input
+    t_end: float  # monotonic, the fuzz done
+    t_end_ns: int
+    chunks_during: list[int]  # stamps of chunks computed after the bag stopped
+    held: list[np.ndarray]  # hand commands ticked during the fuzz (by their tick stamps)
+    held_stamps: list[int]
+    dead: list[str]  # nodes dead at the end of the fuzz
+
+    def miscounted(self) -> dict[tuple[str, str], tuple[float, int]]:
+        """(node, counter): (counted, sent) where they differ."""
+        return {k: (self.after[k] - self.before[k], self.tally.expected[k]) for k in self.keys
+                if self.after[k] - self.before[k] != self.tally.expected[k]}
+
+    def changed(self) -> list[tuple[int, float]]:
+        """(index, ms after the hold) of held commands that differ from the first."""
+        return [(i, (s - self.t_bad_ns) / 1e6) for i, (q, s) in enumerate(zip(self.held, self.held_stamps, strict=True))
+                if not np.array_equal(self.held[0], q)]
+
+
+def fuzz_stopped_stack(b: Any, probe: FuzzProbe, driver: FuzzDriver, targets: Sequence[Target], rounds: int,
+                       ready_s: float = 150.0, flow_s: float = 90.0) -> FuzzSession:
+    """Play the demo bag until commands flow, stop it, wait for the hold, then run `rounds` passes of the
+    fuzzer over every class of `targets` while only fuzzed input arrives."""
+    from benchmarks.msg_fuzz import plan
+
+    lay = probe.lay
+    probe.wait_for(model_ready(probe), ready_s, "inference node ready")
+    b.start("bag_replay", replay_args(DEMO_BAG, "loop:=true"))
+    probe.wait_for(lambda: len(probe.commands) > 30, flow_s, "commands flowing")
+    driver.wait_connected()
+    b.stop(names=["bag_replay"])
+    t_stop_ns = probe.now_ns()
+    # judged by the statuses' own stamps (this subscriber may take them in late, under load): a chunk plays
+    # its steps at their observation time, so none computed from the bag plays past its last stamp plus
+    # one chunk; a hold reported after that is the hold the fuzz must not move
+    played_out_ns = t_stop_ns + lay.chunk_len * lay.period_ns
+
+    def quiet() -> bool:
+        return (any(n == EXEC and lv == ma.ERROR and s > played_out_ns for s, n, lv, _ in probe.diag_stamped)
+                and any(n == INFER and lv == ma.STALE and s > played_out_ns for s, n, lv, _ in probe.diag_stamped))
+
+    probe.wait_for(quiet, 60, "executor holding and inference refusing stale input after the bag stopped")
+    t_bad, t_bad_ns = time.monotonic(), max(probe.now_ns(), played_out_ns)
+    driver.settle(t_bad)
+    keys = sorted({(c.node, c.counter) for t in targets for c in t.consumers})
+    before = driver.totals(keys)
+    tally = driver.run(plan(targets, rounds=rounds), FuzzTally())
+    t_end, t_end_ns = time.monotonic(), probe.now_ns()
+    driver.settle(t_end)
+    after = driver.totals(keys)
+    # nothing may be computed from the bad input: judged by the stack's own stamps (chunk t_obs, command
+    # tick times), since this subscriber's arrival times lag under load
+    with probe.lock:
+        chunks_during = [s for s in probe.chunk_stamps if s > t_stop_ns]
+        held_cmds = [(q, s) for (_, q), s in zip(probe.commands, probe.command_stamps, strict=True) if t_bad_ns < s <= t_end_ns]
+    return FuzzSession(tally, keys, before, after, t_stop_ns, t_bad_ns, t_end, t_end_ns, chunks_during,
+                       [q for q, _ in held_cmds], [s for _, s in held_cmds], [c.name for c in b.dead()])
+
+
+def resume_bag(b: Any, probe: FuzzProbe, ok_s: float = 90.0, chunks_s: float = 60.0) -> float:
+    """Play the demo bag again; wait for the executor's OK and two chunks from it. Returns the monotonic
+    time the bag was started (AssertionError naming what did not come)."""
+    t_resume = time.monotonic()
+    b.start("bag_replay", replay_args(DEMO_BAG, "loop:=true"))
+    probe.wait_for(lambda: any(d.name == EXEC and d.level == ma.OK and d.t > t_resume for d in probe.diag), ok_s,
+                   "executor playing a chunk from the replayed bag after the fuzz")
+    probe.wait_for(lambda: len([t for t in probe.chunks if t > t_resume]) >= 2, chunks_s, "chunks after the fuzz")
+    return t_resume

@@ -13,19 +13,16 @@ import time
 
 import numpy as np
 import pytest
-from msg_fuzz_driver import HEALTH_HOLD, NODES, FuzzDriver, FuzzProbe, FuzzTally
-from stack_harness import DEMO_BAG, model_ready, replay_args, start_stack
+from msg_fuzz_driver import HEALTH_HOLD, NODES, FuzzDriver, FuzzProbe, fuzz_stopped_stack, resume_bag
+from stack_harness import start_stack
 
-import msg_adapters as ma
-from benchmarks.msg_fuzz import KIND_CLASSES, LatentGeometry, MsgFuzzer, plan, subscriptions
+from benchmarks.msg_fuzz import KIND_CLASSES, LatentGeometry, MsgFuzzer, subscriptions
 from dextacwam_ros.core.executor import ExecutorParams
 from dextacwam_ros.model.config import load_model_config
 
 pytestmark = pytest.mark.timeout(600)
 
 SEED = 20240611
-EXEC = "dextacwam/executor_node/executor"
-INFER = "dextacwam/inference_node/inference"
 # two of the ten fingertips per transport (all ten: benchmarks/bench_msg_fuzz.py)
 FINGERS = {"tactile_raw": ("left/thumb", "right/pinky"), "tactile_compressed": ("left/index", "right/ring")}
 
@@ -63,41 +60,14 @@ def test_fuzzed_messages_into_every_node_are_counted_diagnosed_and_never_command
     targets, latent = ci_targets(lay)
     driver = FuzzDriver(probe, targets, MsgFuzzer(lay, latent, seed=SEED))
     try:
-        probe.wait_for(model_ready(probe), 150, "inference node ready")
-        b.start("bag_replay", replay_args(DEMO_BAG, "loop:=true"))
-        probe.wait_for(lambda: len(probe.commands) > 30, 90, "commands flowing")
-        driver.wait_connected()
-
-        # -- only bad input from here: the bag stops, the last chunk runs out, the executor holds --
-        b.stop(names=["bag_replay"])
-        t_stop_ns = probe.now_ns()
-
-        # judged by the statuses' own stamps (this subscriber may take them in late, under load): a chunk plays
-        # its steps at their observation time, so none computed from the bag plays past its last stamp plus
-        # one chunk; a hold reported after that is the hold the fuzz must not move
-        played_out_ns = t_stop_ns + lay.chunk_len * lay.period_ns
-
-        def quiet():
-            return (any(n == EXEC and lv == ma.ERROR and s > played_out_ns for s, n, lv, _ in probe.diag_stamped)
-                    and any(n == INFER and lv == ma.STALE and s > played_out_ns for s, n, lv, _ in probe.diag_stamped))
-
-        probe.wait_for(quiet, 30, "executor holding and inference refusing stale input after the bag stopped")
-        t_bad, t_bad_ns = time.monotonic(), max(probe.now_ns(), played_out_ns)
-        driver.settle(t_bad)
-        keys = sorted({(c.node, c.counter) for t in targets for c in t.consumers})
-        before = driver.totals(keys)
-        waves = plan(targets, rounds=1)
-        tally = driver.run(waves, FuzzTally())
-        t_end, t_end_ns = time.monotonic(), probe.now_ns()
-        driver.settle(t_end)
-        after = driver.totals(keys)
+        fz = fuzz_stopped_stack(b, probe, driver, targets, rounds=1)
+        tally = fz.tally
         print(f"\nmsg fuzz: {len(KIND_CLASSES)} kinds, {len(tally.by_class)} classes, {tally.cases} cases, "
               f"{tally.messages} messages into {len(targets)} inputs; per node: {dict(tally.by_node)}")
 
         # every message counted by every node that reads it, and reported on /diagnostics
         assert not tally.failures, f"{len(tally.failures)} failures:\n" + "\n".join(tally.failures[:40])
-        wrong = {k: (after[k] - before[k], tally.expected[k]) for k in keys if after[k] - before[k] != tally.expected[k]}
-        assert not wrong, f"(node, counter): (counted, sent) {wrong}"
+        assert not fz.miscounted(), f"(node, counter): (counted, sent) {fz.miscounted()}"
         assert set(tally.by_class) == {c for t in targets for c in t.classes}
         assert set(tally.by_node) == set(NODES)
         assert tally.messages >= 300
@@ -107,27 +77,17 @@ def test_fuzzed_messages_into_every_node_are_counted_diagnosed_and_never_command
             if cls.startswith("stamp.") and node != "executor_node":
                 assert all(k.endswith(".rejected_stamp") for k in moved), (node, cls, moved)
 
-        # nothing was computed from the bad input: no chunk observed after the bag stopped, and every
-        # command the executor ticked during the fuzz repeats the held one (by its tick stamps: this
-        # subscriber's arrival times lag under load)
-        with probe.lock:
-            chunks_during = [s for s in probe.chunk_stamps if s > t_stop_ns]
-            held_cmds = [(q, s) for (_, q), s in zip(probe.commands, probe.command_stamps, strict=True) if t_bad_ns < s <= t_end_ns]
-        held, held_stamps = [q for q, _ in held_cmds], [s for _, s in held_cmds]
-        assert not chunks_during, f"{len(chunks_during)} chunks published while only fuzzed input arrived"
-        assert len(held) >= 30, "the executor stopped publishing its hold"
-        changed = [(i, (s - t_bad_ns) / 1e6) for i, (q, s) in enumerate(zip(held, held_stamps, strict=True))
-                   if not np.array_equal(held[0], q)]
-        assert not changed, (f"a command changed while only fuzzed input arrived: {len(changed)} of {len(held)} "
-                           f"(index, ms after the hold was seen) {changed[:5]}; executor {probe.latency.get('executor_node')}")
-        assert not b.dead(), [c.name for c in b.dead()]
+        # nothing was computed from the bad input: no chunk after the bag stopped, and every command the
+        # executor ticked during the fuzz repeats the held one
+        assert not fz.chunks_during, f"{len(fz.chunks_during)} chunks published while only fuzzed input arrived"
+        assert len(fz.held) >= 30, "the executor stopped publishing its hold"
+        changed = fz.changed()
+        assert not changed, (f"a command changed while only fuzzed input arrived: {len(changed)} of {len(fz.held)} "
+                             f"(index, ms after the hold was seen) {changed[:5]}; executor {probe.latency.get('executor_node')}")
+        assert not fz.dead, fz.dead
 
         # -- good input again: chunks and commands from it; every node still alive and reporting --
-        t_resume = time.monotonic()
-        b.start("bag_replay", replay_args(DEMO_BAG, "loop:=true"))
-        probe.wait_for(lambda: any(d.name == EXEC and d.level == ma.OK and d.t > t_resume for d in probe.diag), 90,
-                       "executor playing a chunk from the replayed bag after the fuzz")
-        probe.wait_for(lambda: len([t for t in probe.chunks if t > t_resume]) >= 2, 60, "chunks after the fuzz")
+        t_resume = resume_bag(b, probe)
         # the five real-time nodes report while the stack runs again (the monitor reported after the fuzz,
         # above; at normal priority it may be starved while the stack and other load take both cores)
         driver.settle(time.monotonic(), nodes=[n for n in NODES if n != "monitor_node"])
