@@ -223,6 +223,20 @@ def vision_only(params_file: Path, overrides: dict[str, list[str]]) -> bool:
         return False
 
 
+def node_names(params_file: Path, overrides: dict[str, list[str]], split: str | None = None, monitor: bool = True,
+               without: tuple[str, ...] = (), check_model: bool = True) -> tuple[list[str], list[str]]:
+    """The nodes dextacwam-stack starts, in start order: one side of a split deployment (or the core nodes),
+    the monitor unless `monitor` is false or the side is the GPU's, less `without`; with `check_model`, less
+    the tactile nodes when the inference node's model is vision-only. Returns (names, the tactile nodes left
+    out for a vision-only model)."""
+    names = list(stack.SPLIT[split]) if split else [s.name for s in stack.core_nodes()]
+    names += ["monitor_node"] if monitor and split != "gpu" else []
+    names = [n for n in names if n not in without]
+    if not (check_model and vision_only(params_file, overrides)):
+        return names, []
+    return [n for n in names if n not in TACTILE_NODES], [n for n in names if n in TACTILE_NODES]
+
+
 class ReadyWatcher:
     """Watches /diagnostics (from this process) for the inference node reporting ready."""
 
@@ -372,12 +386,9 @@ def run(a: argparse.Namespace) -> int:
     watcher = ReadyWatcher(b.env)
     rc = 0
     try:
-        names = list(stack.SPLIT[a.split]) if a.split else [s.name for s in stack.core_nodes()]
-        names += [] if a.no_monitor or a.split == "gpu" else ["monitor_node"]
-        if vision_only(a.params, overrides):
-            skipped = [n for n in names if n in TACTILE_NODES]
-            names = [n for n in names if n not in TACTILE_NODES]
-            print(f"[bringup] vision-only model (tactile_mode none): not starting {skipped or 'any tactile node'}", flush=True)
+        names, skipped = node_names(a.params, overrides, a.split, monitor=not a.no_monitor)
+        if skipped:
+            print(f"[bringup] vision-only model (tactile_mode none): not starting {skipped}", flush=True)
         for name in names:  # the two sides' bridges report under two names (zenoh_bridge_robot, _gpu)
             b.start(name, node_name=f"{name}_{a.split}" if name == "zenoh_bridge" else "")
         print(f"[bringup] started {names} (logs in {a.log_dir})", flush=True)

@@ -11,7 +11,8 @@ import sys
 import pytest
 import yaml
 
-from dextacwam_ros.bringup import TACTILE_NODES, vision_only
+from dextacwam_ros import stack
+from dextacwam_ros.bringup import TACTILE_NODES, node_names, vision_only
 from dextacwam_ros.layout import params_dir
 from dextacwam_ros.model import build_model, load_model_config, save_checkpoint
 
@@ -38,6 +39,22 @@ def test_vision_only_is_read_from_the_inference_nodes_model(vision_only_ckpt, tm
     # a model that cannot be read: every node starts (and the model nodes report why), the bring-up says so
     assert not vision_only(PARAMS, {"inference_node": [f"checkpoint:={tmp_path / 'missing.safetensors'}"]})
     assert "cannot read the inference node's model config" in capsys.readouterr().out
+
+
+def test_node_names_by_side_and_model(vision_only_ckpt):
+    core = [s.name for s in stack.core_nodes()]
+    assert node_names(PARAMS, {}) == (core + ["monitor_node"], [])
+    assert node_names(PARAMS, {}, monitor=False) == (core, [])
+    vo = {"inference_node": [f"checkpoint:={vision_only_ckpt}"]}
+    names, skipped = node_names(PARAMS, vo)
+    assert skipped == [n for n in core if n in TACTILE_NODES] and names == [n for n in core if n not in TACTILE_NODES] + ["monitor_node"]
+    # each side of a split leaves out its own tactile node; the GPU side has no monitor
+    assert node_names(PARAMS, vo, split="robot") == (
+        [n for n in stack.SPLIT["robot"] if n != "tactile_node"] + ["monitor_node"], ["tactile_node"])
+    assert node_names(PARAMS, vo, split="gpu") == ([n for n in stack.SPLIT["gpu"] if n != "compressor_node"], ["compressor_node"])
+    # the sim's scripted expert: no model nodes, and no model to ask about
+    names, skipped = node_names(PARAMS, vo, without=("inference_node", "compressor_node"), check_model=False)
+    assert skipped == [] and names == [n for n in core if n not in ("inference_node", "compressor_node")] + ["monitor_node"]
 
 
 def test_bringup_with_a_vision_only_checkpoint_starts_no_tactile_node(vision_only_ckpt, tmp_path):

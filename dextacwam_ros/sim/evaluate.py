@@ -258,7 +258,7 @@ def stack_overrides(a: argparse.Namespace, report: Path) -> dict[str, list[str]]
 
 
 def run_episode(a: argparse.Namespace, probe: EvalProbe, index: int, seed: int, ep_dir: Path) -> tuple[R.Episode, list]:
-    from dextacwam_ros import bringup, stack
+    from dextacwam_ros import bringup
     from dextacwam_ros.sim.tasks import PushPlan, seeded_cube_start
 
     lay = probe.lay
@@ -268,9 +268,8 @@ def run_episode(a: argparse.Namespace, probe: EvalProbe, index: int, seed: int, 
     b = bringup.Bringup(a.params, ep_dir / "logs", overrides)
     # the nodes dextacwam-stack starts: no tactile node or compressor for a vision-only model; the expert stands in
     # for the inference node and needs no compressor
-    skip = set(bringup.TACTILE_NODES) if not a.expert and bringup.vision_only(a.params, overrides) else set()
-    skip |= {"inference_node", "compressor_node"} if a.expert else set()
-    names = [s.name for s in stack.core_nodes() if s.name not in skip] + ["monitor_node"]
+    names, _ = bringup.node_names(a.params, overrides, without=("inference_node", "compressor_node") if a.expert else (),
+                                  check_model=not a.expert)
     status, note = "timeout", ""
     frames: list = []
     try:
