@@ -29,7 +29,7 @@ from dextacwam_ros import stack
 from dextacwam_ros.core.rtc import SwitchParams, SwitchPolicy
 from dextacwam_ros.layout import params_dir
 from dextacwam_ros.nodes.runner import PARENT_PID_ENV
-from dextacwam_ros.ros_env import configure_ros_env
+from dextacwam_ros.ros_env import clean_shm_zombies, configure_ros_env
 from dextacwam_ros.stopflag import StopFlag
 
 
@@ -372,6 +372,7 @@ def run(a: argparse.Namespace) -> int:
     if a.sim and a.bag:
         raise SystemExit("[bringup] --sim and --bag: one robot at a time")
     overrides = node_overrides(a)
+    print(f"[bringup] fastdds shm clean: {clean_shm_zombies()}", flush=True)
     b = Bringup(a.params, a.log_dir, overrides, domain_id=a.domain_id)
     stop = StopFlag()  # set from the signal handlers: no lock may be taken there
 

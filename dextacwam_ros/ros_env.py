@@ -29,3 +29,23 @@ def configure_ros_env(env: MutableMapping[str, str] | None = None, domain_id: in
     if domain_id is not None:
         env["ROS_DOMAIN_ID"] = str(domain_id)
     return env
+
+
+def clean_shm_zombies(timeout_s: float = 60.0) -> str:
+    """Remove Fast DDS shared-memory ports and segments whose owner died (`fastdds shm clean`, the tool
+    the Fast DDS wheel installs under sys.prefix/tools). A killed process leaves its files in /dev/shm; a
+    participant that later opens the same port can fail with "Failed init_port ...: open_and_lock_file
+    failed" and then receives nothing over shared memory (eProsima/Fast-DDS#5737). Segments of live
+    processes are left alone. Returns the tool's summary, or why it did not run."""
+    import subprocess
+    from pathlib import Path
+
+    tool = Path(sys.prefix) / "tools" / "fastdds" / "fastdds.py"
+    if not tool.is_file():
+        return f"not cleaned: no {tool}"
+    try:
+        r = subprocess.run([sys.executable, str(tool), "shm", "clean"], capture_output=True, text=True, timeout=timeout_s)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        return f"not cleaned: {exc}"
+    out = " ".join(line.strip() for line in (r.stdout + r.stderr).splitlines() if "cleaned" in line or "rror" in line)
+    return out or f"exit {r.returncode}"

@@ -13,10 +13,16 @@ if str(ROOT) not in sys.path:
 # context then aborts the next renderer in the same process)
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from dextacwam_ros.ros_env import configure_ros_env  # noqa: E402
+from dextacwam_ros.ros_env import clean_shm_zombies, configure_ros_env  # noqa: E402
 
 # One ROS_DOMAIN_ID per test run (0..101 are valid with default ports; stay in 1..100).
 configure_ros_env(domain_id=int(os.environ.get("DEXTACWAM_TEST_DOMAIN", 1 + os.getpid() % 100)))
+
+
+def pytest_sessionstart(session):
+    """Shared-memory files of DDS processes that were killed (earlier runs, a crashed stack) can leave a
+    new participant without shared-memory transport, and the stack tests' nodes then receive no images."""
+    print(f"fastdds shm clean: {clean_shm_zombies()}")
 
 
 def pytest_configure(config):
