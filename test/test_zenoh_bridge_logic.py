@@ -70,6 +70,13 @@ def test_stack_routes_come_from_the_layout_and_go_one_way_each():
     assert {r.topic for r in robot.outgoing} == {r.topic for r in gpu.incoming.values()}
     assert {r.topic for r in gpu.outgoing} == {r.topic for r in robot.incoming.values()}
     assert "dextacwam/action_chunk" in robot.incoming
+    # predicted fingertip images come back to the robot side, every frame of a chunk's burst queued
+    for h in lay.hands:
+        pred = [by_topic[lay.topic("predicted_tactile", hand=h)]] + [
+            by_topic[lay.topic("predicted_fingertip", hand=h, finger=f)] for f in lay.fingers]
+        assert all(r.source == "gpu" and not r.qos.latest_only and r.qos.depth >= 9 for r in pred)
+    comp = {x.topic: x for x in stack_routes(lay, "compressed")}
+    assert comp[lay.topic("predicted_tactile", hand="left")].codec == "auto"
 
 
 def test_compressed_images_travel_on_the_image_transport_key():

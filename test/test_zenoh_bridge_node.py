@@ -85,6 +85,28 @@ def test_raw_cdr_round_trip_is_byte_identical_both_ways(pair):
     assert r.received(chunk)[0] == raw
 
 
+def test_a_burst_of_predicted_fingertip_images_crosses_whole(pair):
+    """The inference node publishes 9 predicted frames per chunk back to back on one topic: all 9 reach the
+    robot side (a newest-only route would keep the last)."""
+    from sensor_msgs.msg import Image
+
+    r, g, lay = pair["r"], pair["g"], load_layout()
+    topic = lay.topic("predicted_tactile", hand="right")
+    r.listen(topic, IMAGE)
+    h, w = lay.image_hw
+    burst = [serialize_message(Image(height=h, width=w, encoding="mono8", step=w, data=bytes([k]) * (h * w)))
+             for k in range(9)]
+    pub = g.publisher(topic, IMAGE)
+    first = serialize_message(Image(height=h, width=w, encoding="mono8", step=w, data=bytes([255]) * (h * w)))
+    send_until(pub, [first], lambda: len(r.received(topic)) >= 1, "the link for predicted images")
+    time.sleep(0.5)  # the warm-up frames still under way have arrived
+    n0 = len(r.received(topic))
+    for raw in burst:  # once, back to back
+        pub.publish(raw)
+    wait_for(lambda: set(burst) <= set(r.received(topic)[n0:]), 20, "all 9 predicted frames of one burst gpu -> robot")
+    assert r.received(topic)[n0:] == burst  # in order, each once
+
+
 def test_a_plain_zenoh_session_sees_and_feeds_the_ros2dds_keys(pair):
     import zenoh
 

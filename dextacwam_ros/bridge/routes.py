@@ -98,7 +98,8 @@ def parse_route(spec: str) -> Route:
 
 def stack_routes(layout: object, image_codec: str = "raw") -> list[Route]:
     """The split deployment: the robot side's ingested images, joint states and EE poses go to the
-    GPU side; its chunks, latency figures and diagnostics come back. Topic names from the layout."""
+    GPU side; its chunks, latency figures, diagnostics and (when the inference node publishes them)
+    predicted fingertip images come back. Topic names from the layout."""
     if image_codec not in ("raw", "compressed"):
         raise BridgeConfigError(f"image_codec must be 'raw' or 'compressed', got {image_codec!r}")
     codec = "raw" if image_codec == "raw" else "auto"
@@ -113,6 +114,11 @@ def stack_routes(layout: object, image_codec: str = "raw") -> list[Route]:
     r.append(make_route(gpu, lay.topic("chunk_forces"), "std_msgs/msg/Float32MultiArray", "chunk"))
     r.append(make_route(gpu, lay.topic("latency"), "diagnostic_msgs/msg/DiagnosticArray", "status"))
     r.append(make_route(gpu, lay.topic("diagnostics"), "diagnostic_msgs/msg/DiagnosticArray", "status"))
+    # the inference node's optional predicted fingertip images (publish_predicted_tactile): a burst of 9 frames
+    # per chunk on one topic, so a queue (status class: 10, dropped first under congestion), not newest-only
+    r += [make_route(gpu, lay.topic("predicted_tactile", hand=h), IMAGE_TYPE, "status", codec) for h in lay.hands]
+    r += [make_route(gpu, lay.topic("predicted_fingertip", hand=h, finger=f), IMAGE_TYPE, "status", codec)
+          for h in lay.hands for f in lay.fingers]
     return r
 
 
