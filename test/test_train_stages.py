@@ -161,6 +161,30 @@ def test_vision_only_recipe_skips_stage1_and_trains_stages_2_and_3(recipe_run, v
     assert vae and all(torch.equal(v, full[k]) for k, v in vae.items())
 
 
+def test_uncompressed_recipe_trains_on_per_fingertip_views(recipe_run, tmp_path) -> None:
+    """tactile_mode uncompressed: the windows hold one tactile view per fingertip (no compression), stages 2 and
+    3 train on them and the shipped file reloads as an uncompressed model."""
+    root, _ = recipe_run
+    cfg = load_model_config("micro").replace(tactile_mode="uncompressed")
+    cfg_path = tmp_path / "model_micro_uncompressed.yaml"
+    cfg_path.write_text(yaml.safe_dump(cfg.to_dict()))
+    (tmp_path / "run").mkdir()
+    for d in ("bags", "dataset"):
+        (tmp_path / "run" / d).symlink_to((root / "run" / d).resolve(), target_is_directory=True)
+    path = tmp_path / "recipe.yaml"
+    path.write_text(yaml.safe_dump({**RECIPE, "model": str(cfg_path)}))
+    report = run_recipe(path, tmp_path / "run", tmp_path / "model.safetensors", workers=1)
+    for k in (2, 3):
+        rows = read_metrics(tmp_path / "run" / f"stage{k}" / "metrics.jsonl")
+        assert rows and all(np.isfinite(r["losses"]["total"]) for r in rows)
+    assert all(np.isfinite(v) for v in report["val_losses"].values())
+    w = st.LatentWindows(tmp_path / "run" / "latents" / "train.safetensors").batch(np.random.default_rng(0), 2, "clean_true")
+    assert cfg.num_tactile_views == 10
+    assert w["clean"].shape == (2, cfg.num_visual_views + 10, cfg.latent_channels, cfg.t_lat, *cfg.latent_hw)
+    model, _, _ = load_checkpoint(tmp_path / "model.safetensors")
+    assert model.cfg.tactile_mode == "uncompressed"
+
+
 def test_episode_seeds_must_not_reuse_the_demo_seed(tmp_path) -> None:
     with pytest.raises(TrainConfigError, match="seed0 must be > 0"):
         generate_episodes(tmp_path, {"count": 1, "duration_s": 2.0, "seed0": 0}, workers=1)

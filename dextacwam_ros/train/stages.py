@@ -5,6 +5,8 @@ Stage 0 (offline tiny configs only): the LTX-architecture VAE as an autoencoder 
 Stage 1: gray->RGB adapter + compressor (pose encoder, TimeSformer, flow heads) on flow targets,
     lambda_loc 1.0 (post) + lambda_loc_pre 0.3 (pre), T in {1, 9}; the VAE is frozen. A vision-only model
     (tactile_mode "none") has no tactile encoder: the recipe skips stage 1 and its windows hold camera views only.
+    An uncompressed model (tactile_mode "uncompressed") trains stage 1 alike (its flow heads and adapter), and
+    its windows hold the 10 per-fingertip latents instead of the 2 compressed hand latents.
 Stage 2: the DiT, visuo-tactile co-denoising (lambda_v = lambda_tau = 1), conditioning-frame noise 0.1,
     task dropout 0.06, 4 memory frames + 9-frame chunk; tactile encoder and VAE frozen.
 Stage 3: DiT + a fresh action expert, action flow-matching loss only (54-step chunks); the DiT pass sees the
@@ -203,9 +205,14 @@ def window_latents(model: DexTacWAM, store: DatasetStore, ep_index: int, t: int,
         rgb = model.gray_to_rgb(clip.float().to(model.vae_dtype) / 127.5 - 1.0)  # [9, 5, 3, H, W]
         z_fut = encode_mode(model.vae, rgb.permute(1, 2, 0, 3, 4).contiguous(), normalize=False)  # [5, C, 2, h, w]
         z_now = z_mem[:, :, -1:].expand(-1, -1, cfg.t_future, -1, -1)  # deployment: current frame repeated
+        fingers_true, fingers_deploy = torch.cat([z_mem, z_fut.to(z_mem)], dim=2), torch.cat([z_mem, z_now], dim=2)
+        if cfg.tactile_mode == "uncompressed":  # one view per fingertip, hands in layout order (as eval.rollout)
+            tac_true += list(fingers_true)
+            tac_deploy += list(fingers_deploy)
+            continue
         pose = torch.from_numpy(((w.hand_pose[h] - pm) / ps).astype(np.float32))
-        tac_true.append(model.compress(h, torch.cat([z_mem, z_fut.to(z_mem)], dim=2), pose))
-        tac_deploy.append(model.compress(h, torch.cat([z_mem, z_now], dim=2), pose))
+        tac_true.append(model.compress(h, fingers_true, pose))
+        tac_deploy.append(model.compress(h, fingers_deploy, pose))
     token = stats.normalize_action(state_token_row(ep.state(t), lay)).astype(np.float32)
     actions = stats.normalize_chunk(w.chunk.actions).astype(np.float32)
     no_views = torch.zeros(0, cfg.latent_channels, cfg.t_lat, *cfg.latent_hw)  # the empty tactile segment
