@@ -104,7 +104,7 @@ def test_split_halves_linked_only_by_zenoh_run_the_demo(tmp_path):
         robot.send_signal(signal.SIGINT)
         robot_out, robot_err = robot.communicate(timeout=60)
         gpu.send_signal(signal.SIGINT)
-        gpu_out, _ = gpu.communicate(timeout=20)
+        gpu_out, _ = gpu.communicate(timeout=60)  # as the robot side: the stop drains three nodes on a loaded machine
     finally:
         for p in (robot, gpu):
             if p.poll() is None:
