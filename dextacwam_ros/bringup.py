@@ -257,7 +257,8 @@ class ReadyWatcher:
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 20)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
-        self.thread = threading.Thread(target=self._spin, daemon=False)
+        # a daemon: a DDS call that never returns at shutdown must not keep the process alive
+        self.thread = threading.Thread(target=self._spin, daemon=True)
         self.thread.start()
 
     def _spin(self) -> None:
@@ -272,11 +273,19 @@ class ReadyWatcher:
             if st.name == "dextacwam/inference_node/model" and st.message.startswith("ready"):
                 self.ready.set()
 
-    def close(self) -> None:
-        self.executor.shutdown(timeout_sec=1.0)
-        self.thread.join(timeout=2.0)
-        self.node.destroy_node()
-        self._rclpy.try_shutdown(context=self.context)
+    def close(self, timeout_s: float = 10.0) -> bool:
+        """Shut the watcher's node down within timeout_s; False if the rclpy/DDS calls did not return by then.
+        They run in a daemon thread so that one blocked inside Fast DDS cannot hang the caller's stop."""
+        def _close() -> None:
+            self.executor.shutdown(timeout_sec=1.0)
+            self.thread.join(timeout=2.0)
+            self.node.destroy_node()
+            self._rclpy.try_shutdown(context=self.context)
+
+        closer = threading.Thread(target=_close, daemon=True, name="ready_watcher_close")
+        closer.start()
+        closer.join(timeout_s)
+        return not closer.is_alive()
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -439,10 +448,15 @@ def run(a: argparse.Namespace) -> int:
         b.sample_resources(private=True)
         t_stop = time.monotonic()
         codes = b.stop(grace_s=5.0)
-        watcher.close()
         unclean = {n: c for n, c in codes.items() if c not in (0, -signal.SIGINT)}
         print(f"[bringup] stopped {len(codes)} processes in {time.monotonic() - t_stop:.2f} s"
               + (f"; unclean exits: {unclean}" if unclean else ""), flush=True)
+        t_close = time.monotonic()
+        watcher_closed = watcher.close()
+        print(f"[bringup] ready watcher closed in {time.monotonic() - t_close:.2f} s" if watcher_closed else
+              f"[bringup] ready watcher (rclpy node) did not close in {time.monotonic() - t_close:.0f} s: "
+              "exiting without it", flush=True)
+        _EXIT_NOW[0] = not watcher_closed
         if unclean and rc == 0:
             rc = 1
     if a.report and a.report.exists():
@@ -466,8 +480,16 @@ def print_report(report: dict) -> None:
             print(f"{section:44s} {values}")
 
 
+_EXIT_NOW = [False]  # set when the ready watcher's DDS participant did not close: interpreter exit could block on it
+
+
 def main(argv: list[str] | None = None) -> int:
-    return run(parse_args(argv))
+    rc = run(parse_args(argv))
+    if _EXIT_NOW[0]:  # skip the atexit and C++ static teardown that would wait for that participant
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(rc)
+    return rc
 
 
 if __name__ == "__main__":

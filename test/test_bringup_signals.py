@@ -75,3 +75,41 @@ def test_inference_node_loads_a_checkpoint_and_says_so(tmp_path):
     finally:
         b.stop(grace_s=5.0)
         probe.close()
+
+
+def test_ready_watcher_close_is_bounded_when_a_dds_call_blocks():
+    """The bring-up's own rclpy node (it watches /diagnostics for the ready model) is shut down in a daemon
+    thread: a teardown call that never returns (Fast DDS can block destroying a participant) makes close()
+    report False after its timeout instead of hanging the stack's stop."""
+    import threading
+
+    from dextacwam_ros.bringup import ReadyWatcher
+
+    watcher = ReadyWatcher(dict(os.environ))
+    release = threading.Event()
+    destroy = watcher.node.destroy_node
+    calls: list[str] = []
+
+    def blocked_destroy() -> None:
+        calls.append("destroy_node")
+        release.wait()
+        destroy()
+
+    watcher.node.destroy_node = blocked_destroy
+    try:
+        assert watcher.close(timeout_s=0.5) is False
+        assert calls == ["destroy_node"]  # the teardown reached the blocked call and is still in it
+    finally:
+        release.set()  # the daemon closer finishes the teardown
+    deadline = time.monotonic() + 30
+    while watcher.context.ok() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not watcher.context.ok()
+
+
+def test_ready_watcher_closes():
+    from dextacwam_ros.bringup import ReadyWatcher
+
+    watcher = ReadyWatcher(dict(os.environ))
+    assert watcher.close() is True
+    assert not watcher.context.ok() and not watcher.thread.is_alive()

@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import psutil
 import pytest
@@ -81,6 +82,18 @@ def _params(side: str) -> list[str]:
     return [a for p in LOADED_MACHINE[side] for a in ("-p", p)]
 
 
+def _stopped(proc: subprocess.Popen, log_dir: Path, timeout_s: float = 60.0) -> tuple[str, str]:
+    """The side's output once it has stopped; a side that does not stop in timeout_s fails the test with what it
+    printed and its nodes' last log lines (a stop drains three nodes on a loaded machine: seconds, not a minute)."""
+    try:
+        return proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired as e:
+        out = e.output.decode(errors="replace") if isinstance(e.output, bytes) else (e.output or "")
+        logs = "\n".join(f"--- {f.name}:\n" + "\n".join(f.read_text(errors="replace").splitlines()[-15:])
+                         for f in sorted(log_dir.glob("*.log")))
+        raise AssertionError(f"{proc.args[-6:]} did not stop {timeout_s:.0f} s after SIGINT:\n{out[-3000:]}\n{logs}") from e
+
+
 def test_split_halves_linked_only_by_zenoh_run_the_demo(tmp_path):
     port = free_port()
     base = [sys.executable, "-m", "dextacwam_ros.bringup"]
@@ -102,9 +115,9 @@ def test_split_halves_linked_only_by_zenoh_run_the_demo(tmp_path):
             assert time.monotonic() - t0 < 300, f"no chunks played in 300 s: {_why_not(_report(report_path))}"
             time.sleep(0.5)
         robot.send_signal(signal.SIGINT)
-        robot_out, robot_err = robot.communicate(timeout=60)
+        robot_out, robot_err = _stopped(robot, tmp_path / "robot")
         gpu.send_signal(signal.SIGINT)
-        gpu_out, _ = gpu.communicate(timeout=60)  # as the robot side: the stop drains three nodes on a loaded machine
+        gpu_out, _ = _stopped(gpu, tmp_path / "gpu")
     finally:
         for p in (robot, gpu):
             if p.poll() is None:
