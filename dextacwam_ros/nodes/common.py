@@ -32,8 +32,13 @@ FINGER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=30, reliability=R
 # Joint states and EE poses: a deep queue. They are small, and a gap in them breaks the anchor /
 # state interpolation, while a process busy with the model may not take messages for a while.
 STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
-# Commands: deep enough that a recorder or monitor preempted for a few hundred ms loses none.
+# Commands into a controller (sim_node, a robot driver): 3.3 s at 30 Hz.
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
+# Commands as the executor publishes them and the monitor records them: 33 s at 30 Hz. The monitor runs at the
+# lowest real-time priority and falls seconds behind on a busy machine (its receive lag p50 1.5 s, p99 4.4 s
+# measured in a 120 s soak beside training): at depth 100 it lost every command older than 3.3 s, 35 % of
+# them, from its report and the output bag. Small messages: 1000 of them are well under a megabyte.
+RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 # Chunks: keep the last two so a late-joining executor still gets the newest one.
 CHUNK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2, reliability=ReliabilityPolicy.RELIABLE)
 DIAG_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,

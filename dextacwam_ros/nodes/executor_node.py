@@ -28,7 +28,7 @@ from dextacwam_ros.core.executor import ChunkExecutor, ExecStatus, ExecutorParam
 from dextacwam_ros.core.pose_history import PoseHistory
 from dextacwam_ros.core.rtc import SwitchParams
 from dextacwam_ros.core.timing import PeriodicSchedule
-from dextacwam_ros.nodes.common import CHUNK_QOS, COMMAND_QOS, STATE_QOS, StackNode, stamp_ns
+from dextacwam_ros.nodes.common import CHUNK_QOS, RECORD_QOS, STATE_QOS, StackNode, stamp_ns
 from dextacwam_ros.nodes.runner import run_node
 
 SIM_TIME_POLL_S = 0.002  # with use_sim_time: the longest wall-clock sleep between looks at the clock
@@ -49,8 +49,8 @@ class ExecutorNode(StackNode):
         self._next_id = 0
         self._stop = threading.Event()
 
-        self.pub_pose = {h: self.create_publisher(PoseStamped, lay.topic("ee_target", hand=h), COMMAND_QOS) for h in lay.hands}
-        self.pub_hand = self.create_publisher(JointState, lay.topic("hand_joint_command"), COMMAND_QOS)
+        self.pub_pose = {h: self.create_publisher(PoseStamped, lay.topic("ee_target", hand=h), RECORD_QOS) for h in lay.hands}
+        self.pub_hand = self.create_publisher(JointState, lay.topic("hand_joint_command"), RECORD_QOS)
         self.create_subscription(MultiDOFJointTrajectory, lay.topic("chunk_arms"), lambda m: self._on_part("arms", m), CHUNK_QOS)
         self.create_subscription(JointTrajectory, lay.topic("chunk_hands"), lambda m: self._on_part("hands", m), CHUNK_QOS)
         for h in lay.hands:

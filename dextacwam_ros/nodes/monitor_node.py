@@ -25,7 +25,7 @@ from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
 import msg_adapters as ma
 from dextacwam_ros.core import se3
 from dextacwam_ros.core.run_report import MonitorParams, RunReport
-from dextacwam_ros.nodes.common import CHUNK_QOS, COMMAND_QOS, DIAG_QOS, STEADY, StackNode, stamp_ns
+from dextacwam_ros.nodes.common import CHUNK_QOS, DIAG_QOS, RECORD_QOS, STEADY, StackNode, stamp_ns
 from dextacwam_ros.nodes.runner import run_node
 
 
@@ -52,7 +52,7 @@ class MonitorNode(StackNode):
         if self.record_path:
             self._open_writer()
         for topic, cls in topics.items():
-            qos = DIAG_QOS if cls is DiagnosticArray else (CHUNK_QOS if "action_chunk" in topic else COMMAND_QOS)
+            qos = DIAG_QOS if cls is DiagnosticArray else (CHUNK_QOS if "action_chunk" in topic else RECORD_QOS)
             self.create_subscription(cls, topic, lambda raw, topic=topic, cls=cls: self._on_raw(topic, cls, raw), qos, raw=True)
         self.create_timer(p.report_period_s, self.write_report, clock=STEADY)  # a report also before any /clock
         self.get_logger().info(f"monitoring {len(topics)} topics; report: {self.report_path or '-'}; "
