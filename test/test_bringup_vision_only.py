@@ -57,6 +57,17 @@ def test_node_names_by_side_and_model(vision_only_ckpt):
     assert skipped == [] and names == [n for n in core if n not in ("inference_node", "compressor_node")] + ["monitor_node"]
 
 
+def test_the_bringup_reads_the_model_without_importing_torch(vision_only_ckpt):
+    """The supervisor decides which nodes to start from the checkpoint's header: torch (and diffusers) would
+    add ~300 MiB to a process that otherwise holds rclpy alone."""
+    code = ("import sys; from pathlib import Path; from dextacwam_ros.bringup import node_names; "
+            f"r = node_names(Path({str(PARAMS)!r}), {{'inference_node': ['checkpoint:={vision_only_ckpt}']}}); "
+            "print(r[1], sorted(m for m in ('torch', 'diffusers', 'safetensors.torch') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True).stdout
+    tactile = [s.name for s in stack.core_nodes() if s.name in TACTILE_NODES]
+    assert tactile and out.strip() == f"{tactile} []", out  # the vision-only model read, and none of the three loaded
+
+
 def test_bringup_with_a_vision_only_checkpoint_starts_no_tactile_node(vision_only_ckpt, tmp_path):
     logs = tmp_path / "logs"
     cmd = [sys.executable, "-m", "dextacwam_ros.bringup", "--checkpoint", str(vision_only_ckpt), "--no-monitor",

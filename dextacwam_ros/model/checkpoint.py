@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import json
 import logging
-import struct
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -15,14 +13,14 @@ from safetensors import safe_open
 from safetensors.torch import save_file
 from torch import nn
 
-from dextacwam_ros.model.config import ModelConfig, config_from_dict
+from dextacwam_ros.model.checkpoint_meta import FORMAT, embedded_config, refuse_non_safetensors
+from dextacwam_ros.model.config import ModelConfig
 from dextacwam_ros.model.dextacwam import DexTacWAM, build_model
-from dextacwam_ros.model.errors import CheckpointError, ModelConfigError, ModelError, NormStatsError
+from dextacwam_ros.model.errors import CheckpointError, ModelError, NormStatsError
 from dextacwam_ros.model.norm_stats import NormStats
 
 log = logging.getLogger(__name__)
 
-FORMAT = "dextacwam_ros.model/1"
 MODEL_PREFIX = "model."
 STATS_PREFIX = "norm_stats."
 # Fields that may differ between a checkpoint and the expected config without changing the weights.
@@ -41,28 +39,6 @@ class CheckpointInfo:
     missing: list[str] = field(default_factory=list)
     unexpected: list[str] = field(default_factory=list)
     mismatched: list[str] = field(default_factory=list)
-
-
-def refuse_non_safetensors(path: Path) -> None:
-    """Raise CheckpointError for a missing file, a pickle / torch.save file, or anything not safetensors."""
-    if not path.is_file():
-        raise CheckpointError(f"{path}: no such checkpoint file")
-    with open(path, "rb") as fh:
-        head = fh.read(16)
-    if len(head) >= 9:
-        (n_header,) = struct.unpack("<Q", head[:8])
-        if head[8:9] == b"{" and 8 + n_header <= path.stat().st_size:
-            return  # safetensors: u64 header length, then the JSON header (checked before the pickle
-            # magic, because a header length whose low byte is 0x80 looks like a pickle opcode)
-    if head[:1] == b"\x80" or head[:4] == b"PK\x03\x04":
-        kind = "a pickle" if head[:1] == b"\x80" else "a torch.save zip (pickle inside)"
-        raise CheckpointError(
-            f"{path}: is {kind} file; refusing to unpickle it (code execution risk). "
-            "Convert it to safetensors in a trusted environment."
-        )
-    if len(head) < 9:
-        raise CheckpointError(f"{path}: too short to be a safetensors file ({len(head)} bytes)")
-    raise CheckpointError(f"{path}: not a safetensors file (bad header)")
 
 
 def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -135,22 +111,12 @@ def _open(p: Path, config: ModelConfig | None) -> tuple[Any, dict[str, str], Mod
     except Exception as exc:  # noqa: BLE001 - safetensors raises several types for corrupt files
         raise CheckpointError(f"{p}: cannot be read as safetensors ({exc})") from None
     meta = fh.metadata() or {}
-    if meta.get("format") != FORMAT or "config" not in meta:
-        raise CheckpointError(f"{p}: not a dextacwam_ros checkpoint (metadata format={meta.get('format')!r})")
-    try:
-        cfg = config_from_dict(json.loads(meta["config"]), where=f"{p} embedded config")
-    except (ModelConfigError, json.JSONDecodeError) as exc:
-        raise CheckpointError(f"{p}: embedded config is invalid: {exc}") from None
+    cfg = embedded_config(p, meta)
     if config is not None:
         diffs = config_differences(cfg, config)
         if diffs:
             raise CheckpointError(f"{p}: checkpoint config does not match the expected config: " + "; ".join(diffs))
     return fh, meta, cfg.replace(vae={"path": None})  # the weights come from this file
-
-
-def checkpoint_config(path: str | Path) -> ModelConfig:
-    """The config embedded in a checkpoint (validated), without reading any tensor."""
-    return _open(Path(path), None)[2]
 
 
 def _stats(p: Path, fh: Any, meta: dict[str, str]) -> NormStats | None:

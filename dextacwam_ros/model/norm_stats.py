@@ -155,7 +155,7 @@ class NormStats:
 
     @classmethod
     def load(cls, path: str | Path) -> NormStats:
-        from dextacwam_ros.model.checkpoint import refuse_non_safetensors
+        from dextacwam_ros.model.checkpoint_meta import refuse_non_safetensors
 
         refuse_non_safetensors(Path(path))
         return cls.from_arrays(load_file(str(path)))

@@ -207,7 +207,7 @@ def load_task(path: str, task_id: int) -> Any:
         return task_id
     from safetensors.torch import load_file
 
-    from dextacwam_ros.model.checkpoint import refuse_non_safetensors
+    from dextacwam_ros.model.checkpoint_meta import refuse_non_safetensors
 
     refuse_non_safetensors(resolve_package_file(path))
     t = load_file(str(resolve_package_file(path)))

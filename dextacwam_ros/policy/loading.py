@@ -35,8 +35,8 @@ class ModelSource:
 def model_config_of(src: ModelSource) -> Any:
     """The config of the model a node would run: the checkpoint's embedded config (read without loading any
     tensor), else model_config's."""
-    from dextacwam_ros.model import load_model_config
-    from dextacwam_ros.model.checkpoint import checkpoint_config
+    from dextacwam_ros.model.checkpoint_meta import checkpoint_config
+    from dextacwam_ros.model.config import load_model_config
 
     return checkpoint_config(resolve_package_file(src.checkpoint)) if src.has_checkpoint else load_model_config(src.model_config)
 

@@ -18,7 +18,8 @@ from torch import nn
 
 from dextacwam_ros.core.memory import MemoryWindow
 from dextacwam_ros.layout import Layout, resolve_package_file
-from dextacwam_ros.model.checkpoint import NotLoaded, checkpoint_config, read_parts
+from dextacwam_ros.model.checkpoint import NotLoaded, read_parts
+from dextacwam_ros.model.checkpoint_meta import checkpoint_config
 from dextacwam_ros.model.config import ModelConfig, load_model_config
 from dextacwam_ros.model.dextacwam import DexTacWAM, build_model
 from dextacwam_ros.model.errors import CheckpointError
