@@ -51,7 +51,7 @@ class SimNode(StackNode):
         self._stop = threading.Event()
         self.error: BaseException | None = None
         self.set_health("physics", ma.OK, f"episode seed {self.sim.seed}")
-        self.task = PushTask() if p.task == "push" else None
+        self.task = PushTask() if p.task in ("push", "push_hidden") else None  # push_hidden: the push, unseen
         self.task_start = self.sim.cube_pose()
         self.task_success = False
         # episode events for an evaluator, as frame numbers (-1: not yet): the first command taken, the first frame judged

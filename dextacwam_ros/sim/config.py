@@ -27,8 +27,9 @@ class SimParams:
     max_ee_speed_mps: float = param(1.0, "the palm's target moves towards a commanded EE pose at most this fast")
     max_ee_angular_speed_rps: float = param(3.0, "... and turns at most this fast (rad/s)")
     publish_clock: bool = param(True, "publish the simulation time on /clock")
-    task: str = param("", "task whose success sim_node reports on /diagnostics (component task; sim/tasks.py)",
-                      choices=("", "push"))
+    task: str = param("", "task whose success sim_node reports on /diagnostics (component task; sim/tasks.py); "
+                      "push_hidden also hides the cube from the cameras and draws its start along a line",
+                      choices=("", "push", "push_hidden"))
 
     def check(self) -> None:
         if not (0.0 < self.real_time_factor <= 100.0):

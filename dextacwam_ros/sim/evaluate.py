@@ -38,7 +38,7 @@ import numpy as np
 
 from dextacwam_ros.sim import eval_report as R
 
-TASKS = ("push",)
+TASKS = ("push", "push_hidden")
 SHIPPED = "models/dextacwam_tiny_head.safetensors"
 CAMERA_EVERY = 10     # keep every 10th head-camera frame (3 per simulated second) for the contact sheet
 SHEET_FRAMES = 6
@@ -298,7 +298,7 @@ def run_episode(a: argparse.Namespace, probe: EvalProbe, index: int, seed: int, 
         wait(lambda: probe.common_pose() is not None and probe.sim_value("frames") > 0, a.start_timeout, "sim_node publishing")
         if a.expert:
             t_start, hold = probe.common_pose()  # type: ignore[misc]
-            cube = seeded_cube_start(seed, lay)
+            cube = seeded_cube_start(seed, lay, a.task)
             hand = push_hand(cube, lay.hands)
             probe.start_expert(PushPlan(cube, hold[hand][:3, 3]), hand, t_start, hold)
         max_frames = int(round(a.max_s * lay.rate_hz))

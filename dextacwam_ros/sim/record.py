@@ -49,7 +49,7 @@ from dextacwam_ros.recorder.episode import (
 GENERATOR = "dextacwam_ros.sim.record"
 GENERATOR_VERSION = "1"
 MANIFEST = "record_manifest.json"
-SIM_TASKS = ("push",)
+SIM_TASKS = ("push", "push_hidden")
 
 
 @dataclass
@@ -88,12 +88,12 @@ class SimEpisode:
 
 def _expert(task: str, sim: Any) -> tuple[Any, Any, str]:
     """(task, expert, commanded hand) of a sim task, from the sim's freshly reset state."""
-    from dextacwam_ros.sim.tasks import PushExpert, PushTask
+    from dextacwam_ros.sim.tasks import PushTask, make_expert
 
-    if task != "push":
+    if task not in SIM_TASKS:
         raise ValueError(f"task must be one of {list(SIM_TASKS)}, got {task!r}")
     t = PushTask()
-    ex = PushExpert(sim, t)
+    ex = make_expert(task, sim, t)
     return t, ex, ex.hand
 
 
@@ -124,7 +124,7 @@ def record_episode(
     tac_comp = compressed if tactile_compressed is None else tactile_compressed
     t_wall, t_cpu = time.perf_counter(), time.process_time()
     params = SimParams(seed=int(seed), cameras=list(lay.cameras), camera_height=int(camera_hw[0]),
-                       camera_width=int(camera_hw[1]))
+                       camera_width=int(camera_hw[1]), task=task)  # the task's scene (push_hidden hides the cube)
     params.check()
     sim = SimRobot(params, lay)
     ts = ma.default_typestore()
@@ -137,7 +137,7 @@ def record_episode(
         raise RuntimeError(f"the sim refused the expert's hand command ({sim.counters})")
     jitter = np.random.default_rng(seed + 7)  # the recorder's jitter stream for the same seed
     n_max = int(np.ceil(max_duration_s * lay.rate_hz))
-    cube_start = expert.cube_start.copy()
+    cube_start = sim.cube_pose()  # before the first step: the seed's start
     custom = {
         "generator": GENERATOR, "generator_version": GENERATOR_VERSION, "task": task, "seed": int(seed),
         "rate_hz": lay.rate_hz, "max_duration_s": max_duration_s, "camera_hw": f"{camera_hw[0]}x{camera_hw[1]}",

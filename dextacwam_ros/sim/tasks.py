@@ -4,6 +4,12 @@
 the cube's centre is within `tolerance_m` of the goal (its start moved by push_m in x), still on the
 table and upright. The start is the seed's (the recorder's cube placement: position and yaw). The
 expert (PushExpert) drives the hand on the cube's side, fingers straight.
+
+`push_hidden`: the same push and success, but the cube is not rendered (no camera sees it or the contact)
+and starts on a fixed line y = HIDDEN_CUBE_Y_M at a seeded x over twice the push distance: where the push
+begins is known only by touch. Its expert (HiddenPushExpert) uses what a policy has, the fingertip contacts
+and its own EE pose, not the cube's state: it feels forward along the line from behind the nearest start
+until a pad touches, then pushes push_m further.
 """
 
 from __future__ import annotations
@@ -14,12 +20,22 @@ import numpy as np
 
 from dextacwam_ros.core import se3
 from dextacwam_ros.recorder.scenario import CUBE_HALF_M, R_TOP_DOWN
-from dextacwam_ros.sim.scene import FINGER_RADIUS_M, FINGER_Y_M, LINKS_M
+from dextacwam_ros.sim.scene import FINGER_RADIUS_M, FINGER_Y_M, HIDDEN_CUBE_X_RANGE_M, HIDDEN_CUBE_Y_M, LINKS_M, hidden_cube_xy
 from dextacwam_ros.sim.world import SimRobot
 
 # EE -> finger pads along the palm normal, and EE -> fingertips along the approach (fingers straight)
 PAD_OFFSET_M = FINGER_Y_M + FINGER_RADIUS_M
 TIP_REACH_M = sum(LINKS_M[3]) - 0.025
+
+
+def smooth_path(points: list[np.ndarray], durations: list[float], t_s: float) -> np.ndarray:
+    """The position t_s into a path through `points`, each segment eased (smoothstep) over its duration."""
+    for (a, b), d in zip(zip(points, points[1:], strict=False), durations, strict=True):
+        if t_s <= d:
+            u = max(0.0, t_s) / d
+            return a + (b - a) * (u * u * (3.0 - 2.0 * u))
+        t_s -= d
+    return points[-1].copy()
 
 
 @dataclass(frozen=True)
@@ -61,12 +77,7 @@ class PushExpert:
         self.done = False
 
     def _smooth(self, t_s: float) -> np.ndarray:
-        for (a, b), d in zip(zip(self.approach, self.approach[1:], strict=False), self.durations, strict=True):
-            if t_s <= d:
-                u = t_s / d
-                return a + (b - a) * (u * u * (3.0 - 2.0 * u))
-            t_s -= d
-        return self.approach[-1].copy()
+        return smooth_path(self.approach, self.durations, t_s)
 
     def act(self, dt_s: float) -> np.ndarray:
         """The EE target of the next frame (dt_s after the last call)."""
@@ -90,10 +101,90 @@ class PushExpert:
         return se3.make_pose(R_TOP_DOWN, p)
 
 
-def run_push(sim: SimRobot, task: PushTask | None = None, act: bool = True, max_s: float = 8.0) -> tuple[bool, dict]:
-    """One push episode from the sim's current (freshly reset) state; act=False leaves the robot idle."""
+class HiddenPushExpert:
+    """push_hidden's scripted expert, from touch and proprioception only: the approach to behind the nearest cube
+    start on the line, fingertips 6 mm above the table; then forward at `feel_speed_mps` until a pad of the hand
+    touches (its fingertip image's contact, as the tactile node sees it); then the push at `speed_mps` until the
+    palm has travelled push_m beyond where it touched (the target leads the palm by 2 cm at most); then back and
+    up. Feeling for longer than the start range allows ends the episode (`found` stays False).
+
+    `blind_touch_x` makes it the same motion without touch: it acts as if it touched when the palm reaches that
+    x (what a policy blind to the contact can do at best: one push for every start)."""
+
+    def __init__(self, sim: SimRobot, task: PushTask, speed_mps: float = 0.08, feel_speed_mps: float = 0.05,
+                 blind_touch_x: float | None = None) -> None:
+        self.sim, self.task, self.speed, self.feel_speed = sim, task, speed_mps, feel_speed_mps
+        self.blind_touch_x = blind_touch_x
+        self.hand = sim.lay.hands[0] if HIDDEN_CUBE_Y_M >= 0 else sim.lay.hands[-1]
+        # fingertips 3.5 cm above the table: only the distal links (the pads) face the cube's upper 1.5 cm. Lower,
+        # the middle links or the capsule joints meet its top edge first and no fingertip image shows the touch
+        # (measured: 2-3 cm pushes before a pad felt it, or none); the longer pinky would press the table.
+        self.z_push = 0.035 + TIP_REACH_M
+        x0 = HIDDEN_CUBE_X_RANGE_M[0] - CUBE_HALF_M * 1.45 - PAD_OFFSET_M - 0.02
+        self.x_feel_end = HIDDEN_CUBE_X_RANGE_M[1] - CUBE_HALF_M + 0.01  # beyond the farthest start's back face
+        start = sim.ee_pose(self.hand)[:3, 3]
+        self.approach = [start, np.array([x0, HIDDEN_CUBE_Y_M, 0.16]), np.array([x0, HIDDEN_CUBE_Y_M, self.z_push])]
+        self.durations = [max(0.3, float(np.linalg.norm(b - a)) / 0.25) for a, b in zip(self.approach, self.approach[1:], strict=False)]
+        self.phase, self.t_phase = "approach", 0.0
+        self.p = self.approach[-1].copy()
+        self.x_touch = float("nan")
+        self.found = False
+        self.done = False
+
+    def touching(self) -> bool:
+        """A pad of the hand is in contact, as its fingertip image shows it (SimRobot.contact_of; not observe(),
+        whose arm velocities are differences between its calls)."""
+        sim, wr = self.sim, self.sim.wrenches()
+        return any(sim.contact_of(sim.taxel_depth((self.hand, f)), wr[(self.hand, f)]).active for f in sim.lay.fingers)
+
+    def act(self, dt_s: float) -> np.ndarray:
+        """The EE target of the next frame (dt_s after the last call)."""
+        self.t_phase += dt_s
+        ee = self.sim.ee_pose(self.hand)[:3, 3]
+        if self.phase == "approach":
+            p = smooth_path(self.approach, self.durations, self.t_phase)
+            if self.t_phase >= sum(self.durations):
+                self.phase, self.t_phase, self.p = "feel", 0.0, p.copy()
+        elif self.phase == "feel":
+            if self.touching() if self.blind_touch_x is None else ee[0] >= self.blind_touch_x:
+                self.found, self.x_touch = True, float(ee[0])
+                self.phase, self.t_phase, self.p = "push", 0.0, ee.copy()
+            elif ee[0] >= self.x_feel_end:
+                self.phase, self.t_phase, self.p = "retreat", 0.0, ee.copy()
+            else:
+                self.p[0] = min(self.p[0] + self.feel_speed * dt_s, ee[0] + 0.01)
+            p = self.p.copy()
+        elif self.phase == "push":
+            self.p[0] = min(self.p[0] + self.speed * dt_s, ee[0] + 0.02)
+            p = self.p.copy()
+            if ee[0] >= self.x_touch + self.task.push_m or self.t_phase > 4.0 * self.task.push_m / self.speed:
+                self.phase, self.t_phase, self.p = "retreat", 0.0, ee.copy()
+        else:
+            u = min(1.0, self.t_phase / 0.8)
+            p = self.p + np.array([-0.05, 0.0, 0.12]) * (u * u * (3.0 - 2.0 * u))
+            self.done = u >= 1.0
+        return se3.make_pose(R_TOP_DOWN, p)
+
+
+def make_expert(task_name: str, sim: SimRobot, task: PushTask | None = None) -> PushExpert | HiddenPushExpert:
+    """The scripted expert of a sim task ("push" or "push_hidden") from the sim's freshly reset state."""
     task = task or PushTask()
-    expert = PushExpert(sim, task)
+    if task_name == "push":
+        return PushExpert(sim, task)
+    if task_name == "push_hidden":
+        if sim.p.task != "push_hidden":
+            raise ValueError(f"push_hidden's expert needs a sim built for it (SimParams.task='push_hidden', got {sim.p.task!r})")
+        return HiddenPushExpert(sim, task)
+    raise ValueError(f"no scripted expert for task {task_name!r} (push, push_hidden)")
+
+
+def run_push(sim: SimRobot, task: PushTask | None = None, act: bool = True, max_s: float = 8.0,
+             task_name: str = "push") -> tuple[bool, dict]:
+    """One push (or push_hidden) episode from the sim's current (freshly reset) state; act=False leaves the
+    robot idle."""
+    task = task or PushTask()
+    expert = make_expert(task_name, sim, task)
+    cube_start = sim.cube_pose()
     names = [n for n in sim.names.hand_joints if n in sim.lay.joints[f"{expert.hand}_hand"]]
     sim.set_hand_targets(names, np.zeros(len(names)))
     n = int(np.ceil(max_s * sim.lay.rate_hz))
@@ -110,10 +201,12 @@ def run_push(sim: SimRobot, task: PushTask | None = None, act: bool = True, max_
             obs = sim.observe(images=False)
             touched += any(obs.contacts[(expert.hand, f)].active for f in sim.lay.fingers)
     cube = sim.cube_pose()
-    info = {"hand": expert.hand, "cube_start": expert.cube_start[:3, 3].round(4).tolist(),
-            "cube_end": cube[:3, 3].round(4).tolist(), "goal": task.goal(expert.cube_start).round(4).tolist(),
+    info = {"hand": expert.hand, "cube_start": cube_start[:3, 3].round(4).tolist(),
+            "cube_end": cube[:3, 3].round(4).tolist(), "goal": task.goal(cube_start).round(4).tolist(),
             "frames": k + 1, "frames_touching": touched * 3}
-    return task.success(expert.cube_start, cube), info
+    if isinstance(expert, HiddenPushExpert):
+        info.update(found=expert.found, x_touch=round(expert.x_touch, 4))
+    return task.success(cube_start, cube), info
 
 
 class PushPlan:
@@ -135,17 +228,12 @@ class PushPlan:
         self.duration_s = float(sum(self.durations))
 
     def target(self, t_s: float) -> np.ndarray:
-        for (a, b), d in zip(zip(self.points, self.points[1:], strict=False), self.durations, strict=True):
-            if t_s <= d:
-                u = max(0.0, t_s) / d
-                return se3.make_pose(R_TOP_DOWN, a + (b - a) * (u * u * (3.0 - 2.0 * u)))
-            t_s -= d
-        return se3.make_pose(R_TOP_DOWN, self.points[-1])
+        return se3.make_pose(R_TOP_DOWN, smooth_path(self.points, self.durations, t_s))
 
 
-def seeded_cube_start(seed: int, layout: object) -> np.ndarray:
-    """The cube's start position of a seed (as SimRobot.reset places it), without a sim."""
+def seeded_cube_start(seed: int, layout: object, task: str = "push") -> np.ndarray:
+    """The cube's start position of a seed and task (as SimRobot.reset places it), without a sim."""
     from dextacwam_ros.recorder.scenario import draw_params
 
-    ep = draw_params("handover", int(seed), 10.0, layout)
-    return np.array([*ep.cube_xy, CUBE_HALF_M])
+    xy = hidden_cube_xy(seed) if task == "push_hidden" else draw_params("handover", int(seed), 10.0, layout).cube_xy
+    return np.array([*xy, CUBE_HALF_M])

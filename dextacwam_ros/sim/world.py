@@ -26,7 +26,7 @@ from dextacwam_ros.recorder import kinematics as kin  # noqa: E402
 from dextacwam_ros.recorder.render_tactile import TactileRenderer  # noqa: E402
 from dextacwam_ros.recorder.scenario import CUBE_HALF_M, R_TOP_DOWN, Contact, draw_params  # noqa: E402
 from dextacwam_ros.sim.config import SimParams  # noqa: E402
-from dextacwam_ros.sim.scene import HOME, build_mjcf, scene_names  # noqa: E402
+from dextacwam_ros.sim.scene import HOME, build_mjcf, hidden_cube_xy, scene_names  # noqa: E402
 
 # MuJoCo's warning texts come here instead of a MUJOCO_LOG.TXT in the working directory (process-wide)
 WARNINGS: deque[str] = deque(maxlen=20)
@@ -127,7 +127,10 @@ class SimRobot:
         self.seed = int(self.p.seed if seed is None else seed)
         ep = draw_params("handover", self.seed, 10.0, lay)  # the recorder's seeded scene parameters
         self.episode_params = ep
-        m.geom_rgba[self._cube_geom, :3] = np.asarray(ep.cube_rgb) / 255.0
+        hidden = self.p.task == "push_hidden"
+        m.geom_rgba[self._cube_geom] = [*(np.asarray(ep.cube_rgb) / 255.0), 0.0 if hidden else 1.0]  # alpha 0: not rendered
+        cube_xy = hidden_cube_xy(self.seed) if hidden else ep.cube_xy
+        yaw = 0.0 if hidden else ep.cube_yaw_rad  # square to the pads: the first touch is on the taxels, not a corner
         m.geom_rgba[self._table_geom, :3] = np.asarray(ep.table_rgb) / 255.0
         mujoco.mj_resetData(m, d)
         self.cmd_T: dict[str, np.ndarray] = {}
@@ -137,8 +140,8 @@ class SimRobot:
             self._set_free(self._palm_qadr[h], T)
             d.mocap_pos[self._mocap[h]] = T[:3, 3]
             d.mocap_quat[self._mocap[h]] = _wxyz(T[:3, :3])
-        self._set_free(self._cube_qadr, se3.make_pose(se3.so3_exp(np.array([0.0, 0.0, ep.cube_yaw_rad])),
-                                                      np.array([*ep.cube_xy, CUBE_HALF_M])))
+        self._set_free(self._cube_qadr, se3.make_pose(se3.so3_exp(np.array([0.0, 0.0, yaw])),
+                                                      np.array([*cube_xy, CUBE_HALF_M])))
         d.ctrl[:] = 0.0
         mujoco.mj_forward(m, d)
         self._warn0 = [int(d.warning[w].number) for w in _BLOWUP_WARNINGS]
