@@ -53,6 +53,9 @@ class Bringup:
         configure_ros_env(self.env, domain_id=domain_id)
         self.env["PYTHONUNBUFFERED"] = "1"
         log_dir.mkdir(parents=True, exist_ok=True)
+        # before any child: shared-memory files that killed processes left behind (a previous stack, a previous
+        # sim-eval episode) can keep a new participant from receiving anything over shared memory (ros_env)
+        self.shm_clean = clean_shm_zombies()
 
     def command(self, spec: stack.NodeSpec, extra: list[str] | None = None, node_name: str = "") -> list[str]:
         """The node's command line, with a params file that has this run's overrides merged in.
@@ -381,8 +384,8 @@ def run(a: argparse.Namespace) -> int:
     if a.sim and a.bag:
         raise SystemExit("[bringup] --sim and --bag: one robot at a time")
     overrides = node_overrides(a)
-    print(f"[bringup] fastdds shm clean: {clean_shm_zombies()}", flush=True)
     b = Bringup(a.params, a.log_dir, overrides, domain_id=a.domain_id)
+    print(f"[bringup] fastdds shm clean: {b.shm_clean}", flush=True)
     stop = StopFlag()  # set from the signal handlers: no lock may be taken there
 
     got: list[int] = []
