@@ -188,3 +188,27 @@ def test_uncompressed_recipe_trains_on_per_fingertip_views(recipe_run, tmp_path)
 def test_episode_seeds_must_not_reuse_the_demo_seed(tmp_path) -> None:
     with pytest.raises(TrainConfigError, match="seed0 must be > 0"):
         generate_episodes(tmp_path, {"count": 1, "duration_s": 2.0, "seed0": 0}, workers=1)
+
+
+def test_sim_episodes_train_through_the_recipe_and_failed_ones_stay_out(tmp_path) -> None:
+    """episodes.source sim: the MuJoCo expert's bags (dextacwam-sim-record's format) go through the unchanged
+    dataset builder and stages; an episode the expert did not finish is kept in failed/, not trained on."""
+    pytest.importorskip("mujoco")
+    cut = generate_episodes(tmp_path / "cut", {"source": "sim", "task": "push_hidden", "count": 1, "duration_s": 1.0,
+                                               "seed0": 11, "camera_hw": [48, 64]}, workers=1)
+    assert cut == [] and (tmp_path / "cut" / "failed" / "ep_00011" / "metadata.yaml").is_file()  # 1 s: not done
+    with pytest.raises(TrainConfigError, match="source sim"):
+        generate_episodes(tmp_path / "x", {"source": "sim", "task": "wipe", "count": 1, "duration_s": 1.0, "seed0": 1},
+                          workers=1)
+    recipe = {**RECIPE, "episodes": {"source": "sim", "task": "push_hidden", "count": 2, "duration_s": 8.0,
+                                     "seed0": 11, "camera_hw": [48, 64]},
+              # episodes of ~170 frames: few anchors, or the latent cache takes minutes
+              "dataset": {**RECIPE["dataset"], "val_fraction": 0.5, "anchor_stride": 60}}
+    path = tmp_path / "recipe.yaml"
+    path.write_text(yaml.safe_dump(recipe))
+    report = run_recipe(path, tmp_path / "run", tmp_path / "model.safetensors", workers=2)
+    bags = sorted(p.name for p in (tmp_path / "run" / "bags").glob("ep_*"))
+    assert bags == ["ep_00011", "ep_00012"] and not (tmp_path / "run" / "bags" / "failed").exists()
+    assert {"stage0", "stage1", "stage2", "stage3"} <= set(report["steps"]), report["steps"]
+    model, stats, info = load_checkpoint(tmp_path / "model.safetensors")
+    assert info.n_tensors > 0 and model.cfg.has_tactile and stats is not None

@@ -17,6 +17,7 @@ import argparse
 import json
 import logging
 import multiprocessing as mp
+import shutil
 import sys
 import time
 from dataclasses import dataclass
@@ -71,12 +72,49 @@ def _make_bag(args: tuple[str, str, float, int, tuple[int, int] | None]) -> str:
     return out
 
 
+def _make_sim_bag(args: tuple[str, str, float, int, tuple[int, int] | None]) -> str:
+    """One sim expert episode (dextacwam-sim-record's); an episode the expert did not finish successfully goes
+    to failed/ next to the others (as dextacwam-sim-record keeps it out of the training bags)."""
+    from dextacwam_ros.sim.record import record_episode
+
+    out, task, duration, seed, camera_hw = args
+    ep = record_episode(Path(out), task=task, seed=seed, max_duration_s=duration, camera_hw=camera_hw or (240, 320),
+                        overwrite=True)
+    if ep.success and ep.expert_done and not ep.blowup:
+        return out
+    failed = Path(out).parent / "failed" / Path(out).name
+    failed.parent.mkdir(parents=True, exist_ok=True)
+    if failed.exists():
+        shutil.rmtree(failed)
+    shutil.move(out, failed)
+    return f"{out}: the expert failed (success {ep.success}, done {ep.expert_done}, blow-up {ep.blowup}): {failed}"
+
+
+EPISODE_SOURCES = ("recorder", "sim")
+
+
 def generate_episodes(root: Path, cfg: dict[str, Any], workers: int) -> list[Path]:
-    """Recorder episodes with seeds seed0 .. seed0+count-1 (disjoint from the demo bag's seed 0), cameras
-    rendered at camera_hw (H, W; default: the recorder's size; the dataset resizes to the model's image size)."""
+    """Episodes with seeds seed0 .. seed0+count-1 (disjoint from the demo bag's seed 0), cameras rendered at
+    camera_hw (H, W; default: the source's size; the dataset resizes to the model's image size).
+
+    source "recorder" (default): the synthetic recorder's task (handover, handover_touch, wipe), duration_s each.
+    source "sim": the MuJoCo robot's scripted expert (dextacwam-sim-record; push, push_hidden), at most duration_s
+    each (an episode ends when the expert is done). Episodes the expert failed are kept in failed/ and left
+    out of the list returned."""
     seed0, n = int(cfg["seed0"]), int(cfg["count"])
     if seed0 <= 0:
         raise TrainConfigError("episodes.seed0 must be > 0: seed 0 is the bundled demo bag")
+    source = str(cfg.get("source", "recorder"))
+    if source not in EPISODE_SOURCES:
+        raise TrainConfigError(f"episodes.source must be one of {list(EPISODE_SOURCES)}, got {source!r}")
+    if source == "sim":
+        from dextacwam_ros.sim.record import SIM_TASKS
+
+        task = str(cfg.get("task", "push"))
+        if task not in SIM_TASKS:
+            raise TrainConfigError(f"episodes.task for source sim must be one of {list(SIM_TASKS)}, got {task!r}")
+    else:
+        task = str(cfg.get("task", "handover"))
     hw = cfg.get("camera_hw")
     if hw is not None and not (isinstance(hw, (list, tuple)) and len(hw) == 2
                                and all(isinstance(x, int) and x > 0 for x in hw)):
@@ -84,15 +122,14 @@ def generate_episodes(root: Path, cfg: dict[str, Any], workers: int) -> list[Pat
     jobs = []
     for i in range(n):
         out = root / f"ep_{seed0 + i:05d}"
-        if not (out / "metadata.yaml").is_file():
-            jobs.append((str(out), str(cfg.get("task", "handover")), float(cfg["duration_s"]), seed0 + i,
-                         (int(hw[0]), int(hw[1])) if hw else None))
+        if not (out / "metadata.yaml").is_file() and not (root / "failed" / out.name / "metadata.yaml").is_file():
+            jobs.append((str(out), task, float(cfg["duration_s"]), seed0 + i, (int(hw[0]), int(hw[1])) if hw else None))
     if jobs:
         root.mkdir(parents=True, exist_ok=True)
         with mp.get_context("spawn").Pool(max(1, workers)) as pool:
-            for done in pool.imap_unordered(_make_bag, jobs):
+            for done in pool.imap_unordered(_make_sim_bag if source == "sim" else _make_bag, jobs):
                 log.info("episode %s", done)
-    return [root / f"ep_{seed0 + i:05d}" for i in range(n)]
+    return [root / f"ep_{seed0 + i:05d}" for i in range(n) if (root / f"ep_{seed0 + i:05d}" / "metadata.yaml").is_file()]
 
 
 def _spec(stage: int, sc: StageCfg, trainable: Any, loss_fn: Any, seed: int) -> StageSpec:
@@ -156,7 +193,8 @@ def run_recipe(recipe_path: Path, run_dir: Path, out: Path | None, workers: int 
     if dp.get("bags"):  # your own recordings: bag paths (relative to the recipe file), no synthetic episodes
         bags = [(Path(recipe_path).parent / b).resolve() for b in dp["bags"]]
     else:
-        n_have = sum((run_dir / "bags" / f"ep_{int(r['episodes']['seed0']) + i:05d}" / "metadata.yaml").is_file()
+        n_have = sum(any((d / f"ep_{int(r['episodes']['seed0']) + i:05d}" / "metadata.yaml").is_file()
+                         for d in (run_dir / "bags", run_dir / "bags" / "failed"))  # a failed sim episode is done too
                      for i in range(int(r["episodes"]["count"])))
         if n_have == int(r["episodes"]["count"]) and "episodes" in old:
             report["steps"]["episodes"] = {**old["episodes"], "reused": True}
