@@ -1,0 +1,163 @@
+"""Touch in the closed loop, one command: train every variant of a recipe on the sim expert's episodes, then run each
+one closed loop against the MuJoCo robot on the same seeds, with the scripted expert as the reference.
+
+    python -m benchmarks.sim_ablation --recipe params/train_sim_push_hidden.yaml --run-dir runs/sim_push_hidden [--doc]
+    python -m benchmarks.sim_ablation --run-dir runs/sim_push_hidden --from-report     # only regenerate the doc
+
+The recipe is a `dextacwam-train-recipe` file whose episodes come from the sim (`episodes.source: sim`), plus an
+`ablation:` section: `variants` maps a variant name to its model-config overrides (as in benchmarks/ablation.py,
+whose training step this reuses: every variant on the same episodes and dataset, with the recipe's budget and
+seeds), and `closed_loop` gives the evaluation (task, episodes, seed, max_s). Each trained variant and the expert
+then run `dextacwam-sim-eval` (every node of the stack, real DDS, sim_node judging the task) into
+RUN/closed_loop/<variant>/. A variant's closed-loop report is reused while its checkpoint's content and the
+settings are unchanged (RUN/closed_loop/<variant>/ablation_key.json), so a rerun after an interruption redoes
+only what did not finish. Writes RUN/sim_ablation_report.json and, with --doc, the `sim-ablation` section of
+docs/results.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import platform
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from benchmarks.ablation import checkpoint_digest, train_variant, variant_config
+from benchmarks.report import DOCS, write_section
+from dextacwam_ros.model.errors import ModelConfigError
+from dextacwam_ros.sim import eval_report as R
+
+ROOT = Path(__file__).resolve().parents[1]
+TARGET = ("full", "vision_only", 2.0)  # the issue's target: visuo-tactile success >= 2 x vision-only
+log = logging.getLogger("benchmarks.sim_ablation")
+
+
+def closed_loop(name: str, checkpoint: Path | None, cl: dict[str, Any], run_dir: Path) -> dict[str, Any]:
+    """dextacwam-sim-eval of one checkpoint (None: the scripted expert), reused when already run alike."""
+    from dextacwam_ros.sim.evaluate import main as sim_eval
+
+    out = run_dir / "closed_loop" / name
+    key = {"checkpoint_sha256": checkpoint_digest(checkpoint) if checkpoint else "expert", "closed_loop": cl}
+    key_path, report_path = out / "ablation_key.json", out / "report.json"
+    if key_path.is_file() and report_path.is_file() and json.loads(key_path.read_text()) == json.loads(json.dumps(key)):
+        log.info("%s: closed-loop report reused from %s", name, report_path)
+    else:
+        args = ["--task", str(cl["task"]), "--episodes", str(cl["episodes"]), "--seed", str(cl["seed"]),
+                "--max-s", str(cl.get("max_s", 10.0)), "--out", str(out)]
+        args += ["--checkpoint", str(checkpoint)] if checkpoint else ["--expert"]
+        t0 = time.perf_counter()
+        code = sim_eval(args)
+        if code != 0 or not report_path.is_file():
+            raise RuntimeError(f"dextacwam-sim-eval {' '.join(args)} exited {code}")
+        log.info("%s: closed loop %.0f s", name, time.perf_counter() - t0)
+        key_path.write_text(json.dumps(key, indent=1))
+    rep = json.loads(report_path.read_text())
+    return {"closed_loop_dir": str(out), "summary": rep["summary"], "wall_s": rep["meta"].get("wall_s")}
+
+
+def check_target(variants: dict[str, Any]) -> str:
+    full, vo, factor = TARGET
+    missing = [n for n in (full, vo) if "summary" not in variants.get(n, {})]
+    if missing:
+        return "not measured: " + ", ".join(f"{n} {variants.get(n, {}).get('status', 'not in this run')}" for n in missing)
+    a, b = (variants[n]["summary"] for n in (full, vo))
+    ra, rb = a["success_rate"], b["success_rate"]
+    met = ra >= factor * rb and a["successes"] > 0
+    ratio = f"{ra / rb:.2f} x" if rb else "vision_only 0 successes"
+    return (f"{'met' if met else 'NOT met'}: {full} {a['successes']}/{a['episodes']} against {vo} "
+            f"{b['successes']}/{b['episodes']} ({ratio}; {a['episodes']} episodes each, Wilson 95 % intervals "
+            f"{a['success_ci95'][0]:.2f}-{a['success_ci95'][1]:.2f} and {b['success_ci95'][0]:.2f}-{b['success_ci95'][1]:.2f})")
+
+
+def run(recipe_path: Path, run_dir: Path, variants: list[str] | None = None) -> dict[str, Any]:
+    recipe = yaml.safe_load(Path(recipe_path).read_text())
+    ab = recipe.get("ablation") or {}
+    if recipe.get("episodes", {}).get("source") != "sim" or not isinstance(ab.get("variants"), dict) \
+            or not isinstance(ab.get("closed_loop"), dict):
+        raise SystemExit(f"{recipe_path}: needs episodes.source sim and an `ablation:` section with `variants` and "
+                         "`closed_loop` mappings")
+    names = variants or list(ab["variants"])
+    unknown = [n for n in names if n not in ab["variants"]]
+    if unknown:
+        raise SystemExit(f"variants {unknown} are not in {recipe_path} (it has {list(ab['variants'])})")
+    cl = {"max_s": 10.0, **ab["closed_loop"]}
+    run_dir.mkdir(parents=True, exist_ok=True)
+    t_all = time.perf_counter()
+    e = recipe["episodes"]
+    report: dict[str, Any] = {
+        "recipe": str(recipe_path), "model": recipe["model"], "task": e["task"], "closed_loop": cl,
+        "train_seeds": f"{e['seed0']}..{e['seed0'] + e['count'] - 1}", "machine": platform.machine(), "variants": {},
+    }
+    shared: Path | None = None
+    for name in names:
+        entry: dict[str, Any] = {"overrides": ab["variants"][name] or {}}
+        report["variants"][name] = entry
+        try:
+            cfg = variant_config(recipe["model"], name, entry["overrides"])
+        except ModelConfigError as exc:
+            entry.update(status="not supported", reason=str(exc))
+            continue
+        entry.update(status="trained", **train_variant(recipe, name, cfg, run_dir, shared))
+        shared = shared or run_dir / name
+    report["expert"] = closed_loop("expert", None, cl, run_dir)
+    for name, entry in report["variants"].items():
+        if entry["status"] == "trained":
+            entry.update(closed_loop(name, Path(entry["checkpoint"]), cl, run_dir))
+    report["target"] = check_target(report["variants"])
+    report["wall_s"] = round(time.perf_counter() - t_all, 1)
+    (run_dir / "sim_ablation_report.json").write_text(json.dumps(report, indent=2))
+    return report
+
+
+def section_text(rep: dict[str, Any]) -> str:
+    cl = rep["closed_loop"]
+    lines = [
+        f"## Touch in the closed loop ({rep['task']})",
+        "",
+        (f"Generated by `python -m benchmarks.sim_ablation --recipe {rep['recipe']} --doc`: model `{rep['model']}`, "
+         f"trained on the sim expert's `{rep['task']}` episodes (seeds {rep['train_seeds']}, `dextacwam-sim-record`'s "
+         "format), the same recipe, budget and seeds for every variant; then `dextacwam-sim-eval --task "
+         f"{cl['task']} --episodes {cl['episodes']} --seed {cl['seed']} --max-s {cl['max_s']:g}` for each (the same sim "
+         f"seeds for every variant, every node of the stack, real DDS), {rep['machine']} CPU, "
+         f"{rep['wall_s'] / 60:.1f} min in all."),
+        "",
+        R.TABLE_HEAD,
+        R.table_row("expert (scripted, no model)", rep["expert"]["summary"]),
+    ]
+    for name, e in rep["variants"].items():
+        ov = json.dumps(e["overrides"]) if e["overrides"] else "none"
+        if "summary" not in e:
+            lines.append(f"| {name} (`{ov}`) | {e['status']}: {e.get('reason', '')} | | | | | | | | |")
+        else:
+            lines.append(R.table_row(f"{name} (`{ov}`)", e["summary"]))
+    lines += ["", f"Target (visuo-tactile success >= 2 x vision-only): {rep['target']}."]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.sim_ablation", description=__doc__.splitlines()[0])
+    ap.add_argument("--recipe", type=Path, default=ROOT / "params" / "train_sim_push_hidden.yaml")
+    ap.add_argument("--run-dir", type=Path, default=ROOT / "runs" / "sim_push_hidden")
+    ap.add_argument("--variants", nargs="+", default=None, help="a subset of the recipe's variants (default: all)")
+    ap.add_argument("--doc", action="store_true", help="write the sim-ablation section of docs/results.md")
+    ap.add_argument("--from-report", action="store_true", help="only regenerate the doc from RUN_DIR's report")
+    a = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    rep = (json.loads((a.run_dir / "sim_ablation_report.json").read_text()) if a.from_report
+           else run(a.recipe, a.run_dir, a.variants))
+    text = section_text(rep).replace(str(ROOT) + "/", "")
+    if a.doc or a.from_report:
+        write_section(DOCS / "results.md", "sim-ablation", text)
+    print(text)
+    sys.stdout.flush()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,20 @@
+# Touch in the closed loop on push_hidden (docs/sim.md): the shipped model's recipe (params/train_tiny_head.yaml:
+# budget, seeds, stages) on the MuJoCo expert's push_hidden episodes, once per variant, then each variant and the
+# scripted expert closed loop against sim_node on the same seeds.
+#   python -m benchmarks.sim_ablation --recipe params/train_sim_push_hidden.yaml --run-dir runs/sim_push_hidden --doc
+model: tiny_head
+seed: 3
+threads: 2
+# Training episodes: the sim expert (dextacwam-sim-record), seeds seed0 .. seed0+count-1, each until the expert is
+# done (about 5.6 s) or duration_s; the closed-loop seeds (30000+) are disjoint.
+episodes: {source: sim, task: push_hidden, count: 32, duration_s: 10.0, seed0: 1001}
+dataset: {cameras: [head], val_fraction: 0.125, anchor_stride: 18}
+stage0: {steps: 600, batch_size: 8, lr: 1.0e-3, weight_decay: 1.0e-4, grad_clip: 1.0}
+stage1: {steps: 150, batch_size: 2, lr: 3.0e-4, weight_decay: 1.0e-4, grad_clip: null}
+stage2: {steps: 400, batch_size: 4, lr: 3.0e-4, weight_decay: 1.0e-5, grad_clip: 1.0}
+stage3: {steps: 800, batch_size: 4, lr: 3.0e-4, weight_decay: 1.0e-5, grad_clip: 1.0}
+ablation:
+  variants:
+    full: {}                          # cameras and touch
+    vision_only: {tactile_mode: none}  # cameras only, no stage 1
+  closed_loop: {task: push_hidden, episodes: 20, seed: 30000, max_s: 12.0}
