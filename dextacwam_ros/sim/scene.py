@@ -39,6 +39,7 @@ TABLE_FRICTION = 0.5  # its contacts use it (priority): a cube pushed at mid-hei
 PALM_MASS_KG = 0.4
 FINGER_Y_M = kin.PALM_THICK_M / 2 - FINGER_RADIUS_M + 0.004  # the finger pads stand 4 mm proud of the palm
 WRIST_CAM_FOV_SCALE = 0.5  # the recorder's wrist camera: f = 0.5 * width
+HEAD_CAM_FOV_SCALE = 1.0
 # push_hidden (sim/tasks.py): the cube is not rendered (alpha 0: no camera sees it or its contact) and starts on a
 # fixed line in y at a seeded x over a range twice the push, so only touch tells where the push begins
 HIDDEN_CUBE_X_RANGE_M = (0.36, 0.52)
@@ -49,7 +50,6 @@ def hidden_cube_xy(seed: int) -> tuple[float, float]:
     """push_hidden's cube start (x, y) of a seed: x uniform in HIDDEN_CUBE_X_RANGE_M, y fixed."""
     lo, hi = HIDDEN_CUBE_X_RANGE_M
     return float(lo + (hi - lo) * np.random.default_rng([int(seed), 0x41D]).random()), HIDDEN_CUBE_Y_M
-HEAD_CAM_FOV_SCALE = 1.0
 
 
 @dataclass(frozen=True)

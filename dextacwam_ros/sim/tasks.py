@@ -103,7 +103,7 @@ class PushExpert:
 
 class HiddenPushExpert:
     """push_hidden's scripted expert, from touch and proprioception only: the approach to behind the nearest cube
-    start on the line, fingertips 6 mm above the table; then forward at `feel_speed_mps` until a pad of the hand
+    start on the line, fingertips 3.5 cm above the table; then forward at `feel_speed_mps` until a pad of the hand
     touches (its fingertip image's contact, as the tactile node sees it); then the push at `speed_mps` until the
     palm has travelled push_m beyond where it touched (the target leads the palm by 2 cm at most); then back and
     up. Feeling for longer than the start range allows ends the episode (`found` stays False).
