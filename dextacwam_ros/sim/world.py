@@ -130,7 +130,7 @@ class SimRobot:
         hidden = self.p.task == "push_hidden"
         m.geom_rgba[self._cube_geom] = [*(np.asarray(ep.cube_rgb) / 255.0), 0.0 if hidden else 1.0]  # alpha 0: not rendered
         cube_xy = hidden_cube_xy(self.seed) if hidden else ep.cube_xy
-        yaw = 0.0 if hidden else ep.cube_yaw_rad  # square to the pads: the first touch is on the taxels, not a corner
+        yaw = 0.0 if hidden else ep.cube_yaw_rad  # square to the pads: a flat face meets them, whatever the seed
         m.geom_rgba[self._table_geom, :3] = np.asarray(ep.table_rgb) / 255.0
         mujoco.mj_resetData(m, d)
         self.cmd_T: dict[str, np.ndarray] = {}
