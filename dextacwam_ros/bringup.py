@@ -278,7 +278,12 @@ class ReadyWatcher:
 
     def close(self, timeout_s: float = 10.0) -> bool:
         """Shut the watcher's node down within timeout_s; False if the rclpy/DDS calls did not return by then.
-        They run in a daemon thread so that one blocked inside Fast DDS cannot hang the caller's stop."""
+
+        Close it before stopping the nodes. Fast DDS 3.2 can deadlock inside a participant that is removing
+        remote participants which just left (eProsima/Fast-DDS#6502: a discovery thread holding the PDP mutex
+        waits in ResourceEvent::unregister_timer for the event thread, which waits for that mutex); destroying
+        an entity of that participant then waits forever, holding the GIL. The calls run in a daemon thread with
+        a time bound, which helps where a call blocks without the GIL; the order is what avoids the deadlock."""
         def _close() -> None:
             self.executor.shutdown(timeout_sec=1.0)
             self.thread.join(timeout=2.0)
@@ -449,17 +454,19 @@ def run(a: argparse.Namespace) -> int:
         if got:
             print(f"[bringup] signal {got[0]}: stopping the stack", flush=True)
         b.sample_resources(private=True)
-        t_stop = time.monotonic()
-        codes = b.stop(grace_s=5.0)
-        unclean = {n: c for n, c in codes.items() if c not in (0, -signal.SIGINT)}
-        print(f"[bringup] stopped {len(codes)} processes in {time.monotonic() - t_stop:.2f} s"
-              + (f"; unclean exits: {unclean}" if unclean else ""), flush=True)
+        # the watcher's participant leaves first, while every node is still up: Fast DDS 3.2 can deadlock in a
+        # participant that is removing peers that just left (ReadyWatcher.close), and the stop took them all away
         t_close = time.monotonic()
         watcher_closed = watcher.close()
         print(f"[bringup] ready watcher closed in {time.monotonic() - t_close:.2f} s" if watcher_closed else
               f"[bringup] ready watcher (rclpy node) did not close in {time.monotonic() - t_close:.0f} s: "
               "exiting without it", flush=True)
         _EXIT_NOW[0] = not watcher_closed
+        t_stop = time.monotonic()
+        codes = b.stop(grace_s=5.0)
+        unclean = {n: c for n, c in codes.items() if c not in (0, -signal.SIGINT)}
+        print(f"[bringup] stopped {len(codes)} processes in {time.monotonic() - t_stop:.2f} s"
+              + (f"; unclean exits: {unclean}" if unclean else ""), flush=True)
         if unclean and rc == 0:
             rc = 1
     if a.report and a.report.exists():

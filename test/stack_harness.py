@@ -51,6 +51,7 @@ class Probe:
 
         self.rclpy = rclpy
         self.lay = load_layout()
+        self.closed = False
         self.ctx = rclpy.context.Context()
         rclpy.init(context=self.ctx, signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node("test_probe", context=self.ctx)
@@ -155,15 +156,25 @@ class Probe:
         return int(self.node.get_clock().now().nanoseconds)
 
     def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
         self.executor.shutdown(timeout_sec=1.0)
         self.thread.join(timeout=2.0)
         teardown(self.rclpy, self.node, self.ctx, "test probe")
 
 
 def teardown(rclpy: Any, node: Any, ctx: Any, what: str, timeout_s: float = 20.0) -> None:
-    """Destroy a test's node and shut its context down, in a thread bounded in time: once (a full suite run,
-    after the stack's processes were stopped) destroying a publisher blocked in rclpy's C extension for good, and the
-    suite with it. A teardown that does not return is reported and left to the process exit."""
+    """Destroy a test's node and shut its context down.
+
+    Close a test's nodes BEFORE stopping the stack they watch. Fast DDS 3.2 can deadlock inside a participant
+    while it removes remote participants that left (eProsima/Fast-DDS#6502: a discovery thread holding the PDP
+    mutex waits in ResourceEvent::unregister_timer for the event thread, which waits for that mutex); a
+    destroy_publisher on that participant then waits forever, and it holds the GIL while it waits, so the whole
+    test process stops (seen twice in full suite runs: the probe closed just after its stack was stopped). A
+    participant closed while its peers are still up has no removal in flight. The thread with a time bound
+    below only helps for calls that release the GIL; a teardown that does not return is reported and left to the
+    process exit."""
     def run() -> None:
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)

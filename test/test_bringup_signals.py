@@ -33,6 +33,7 @@ def test_bringup_stops_every_process_on_sigint_within_its_grace(tmp_path, sig):
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         probe.wait_for(model_ready(probe), 300, "inference node ready")
+        probe.close()  # before the stack leaves (stack_harness.teardown)
         children = _stack_pids(p.pid)
         assert len(children) >= 5, children
         t0 = time.monotonic()
@@ -55,7 +56,7 @@ def test_bringup_stops_every_process_on_sigint_within_its_grace(tmp_path, sig):
                     os.killpg(pid, signal.SIGKILL) if pid != p.pid else p.kill()
                 except (ProcessLookupError, PermissionError):
                     pass
-        probe.close()
+        probe.close()  # a no-op when already closed
 
 
 def test_inference_node_loads_a_checkpoint_and_says_so(tmp_path):
@@ -73,8 +74,8 @@ def test_inference_node_loads_a_checkpoint_and_says_so(tmp_path):
         d = probe.latest_diag("dextacwam/inference_node/model")
         assert d is not None and f"checkpoint {ckpt}" in d.message, d
     finally:
+        probe.close()  # before the stack leaves (stack_harness.teardown)
         b.stop(grace_s=5.0)
-        probe.close()
 
 
 def test_ready_watcher_close_is_bounded_when_a_dds_call_blocks():

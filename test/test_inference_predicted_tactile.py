@@ -107,6 +107,6 @@ def test_predicted_fingertip_images_only_when_asked(tmp_path):
         assert not b.dead(), [c.name for c in b.dead()]
     finally:
         robot.close()
+        probe.close()  # before the stack leaves (stack_harness.teardown)
         if b is not None:
             b.stop(grace_s=5.0)
-        probe.close()

@@ -128,13 +128,13 @@ def test_a_scripted_push_through_the_executor_succeeds_in_the_sim(tmp_path) -> N
             msgs, targets = list(task_msgs), n_targets[0]
         print(f"\nplan {plan.duration_s:.1f} s; success after {time.monotonic() - t_ready:.1f} s; {targets} executor targets")
     finally:
-        outs["sim_node"] = _stop(sim, logs["sim_node"])
-        outs["executor_node"] = _stop(executor, logs["executor_node"])
-        stop.set()
+        stop.set()  # this process's node goes before the nodes it talks to leave (stack_harness.teardown)
         spinner.join(timeout=5)
         ex.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
+        outs["sim_node"] = _stop(sim, logs["sim_node"])
+        outs["executor_node"] = _stop(executor, logs["executor_node"])
     assert targets > 30, (targets, outs["executor_node"][-2000:])
     assert msgs and msgs[0].endswith(": not yet"), msgs[:3]  # the cube started away from the goal
     assert msgs[-1] == "push: success", (msgs[-3:], outs["sim_node"][-2000:], outs["executor_node"][-3000:])

@@ -126,6 +126,11 @@ def test_sim_node_publishes_the_robot_topics_and_follows_an_ee_target() -> None:
         assert np.linalg.norm(last[:3, 3] - T[:3, 3]) < 0.01, (last[:3, 3], T[:3, 3])
         assert np.all(np.isfinite(last))
     finally:
+        stop.set()  # this process's node goes before sim_node leaves (stack_harness.teardown)
+        spinner.join(timeout=5)
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGINT)
         try:
@@ -133,11 +138,6 @@ def test_sim_node_publishes_the_robot_topics_and_follows_an_ee_target() -> None:
         except subprocess.TimeoutExpired:
             os.killpg(proc.pid, signal.SIGKILL)
             out = proc.communicate()[0]
-        stop.set()
-        spinner.join(timeout=5)
-        ex.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown(context=ctx)
     assert proc.returncode == 0, out[-3000:]
     assert "Traceback" not in out and "terminate called" not in out, out[-3000:]
     stopped = [ln for ln in out.splitlines() if "stopped after" in ln]

@@ -101,5 +101,5 @@ def test_bad_messages_are_diagnosed_counted_and_never_commanded(tmp_path):
             ticks = (s1 - s0) // lay.period_ns
             assert np.linalg.norm(b_[:3, 3] - a_[:3, 3]) <= ticks * p.max_trans_m_per_tick + 1e-6
     finally:
+        probe.close()  # before the stack leaves (stack_harness.teardown)
         b.stop(grace_s=5.0)
-        probe.close()

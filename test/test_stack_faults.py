@@ -112,5 +112,5 @@ def test_inference_and_camera_faults_hold_then_resume(tmp_path):
         probe.wait_for(lambda: any(t > t_cam_back for t in probe.chunks), 60, "a chunk after the camera came back")
         assert not [c.name for c in b.dead() if c.name != "bag_replay"]
     finally:
+        probe.close()  # before the stack leaves (stack_harness.teardown)
         b.stop(grace_s=5.0)
-        probe.close()

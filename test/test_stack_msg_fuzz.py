@@ -98,5 +98,5 @@ def test_fuzzed_messages_into_every_node_are_counted_diagnosed_and_never_command
         _commands_sane(probe, 0.0, p, lay)
         assert not b.dead(), [c.name for c in b.dead()]
     finally:
+        probe.close()  # before the stack leaves (stack_harness.teardown)
         b.stop(grace_s=5.0)
-        probe.close()

@@ -77,5 +77,5 @@ def test_camera_gap_pauses_inference_and_bad_stamps_are_rejected(tmp_path):
         dead = [c.name for c in b.dead() if c.name != "bag_replay"]  # the replay ends by itself
         assert not dead, dead
     finally:
+        probe.close()  # before the stack leaves (stack_harness.teardown)
         b.stop(grace_s=5.0)
-        probe.close()

@@ -75,5 +75,5 @@ def test_blank_finger_short_gap_filled_long_gap_holds_then_recovers(tmp_path):
         assert not [c.name for c in b.dead() if c.name != "bag_replay"], [c.name for c in b.dead()]
         assert all(c.proc.returncode == 0 for c in b.dead()), [(c.name, c.proc.returncode) for c in b.dead()]
     finally:
+        probe.close()  # before the stack leaves (stack_harness.teardown)
         b.stop(grace_s=5.0)
-        probe.close()

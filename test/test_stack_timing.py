@@ -62,5 +62,5 @@ def test_dead_inference_node_is_an_error_within_a_chunk_and_commands_keep_the_ra
         assert any(not np.array_equal(a, b) for a, b in zip(playing, playing[1:], strict=False)), "commands froze at the kill"
         assert rate == pytest.approx(LAY.rate_hz, abs=2.0), fig
     finally:
+        probe.close()  # before the stack leaves (stack_harness.teardown)
         b.stop(grace_s=5.0)
-        probe.close()

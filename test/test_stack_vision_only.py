@@ -83,5 +83,5 @@ def test_vision_only_inference_node_needs_no_tactile_latents_and_refuses_them(tm
     finally:
         stop.set()
         feeder.join(timeout=2.0)
+        probe.close()  # before the stack leaves (stack_harness.teardown)
         b.stop(grace_s=5.0)
-        probe.close()

@@ -257,10 +257,14 @@ def stack_overrides(a: argparse.Namespace, report: Path) -> dict[str, list[str]]
     return bringup.node_overrides(bringup.parse_args(argv))
 
 
-def run_episode(a: argparse.Namespace, probe: EvalProbe, index: int, seed: int, ep_dir: Path) -> tuple[R.Episode, list]:
+def run_episode(a: argparse.Namespace, camera: str, index: int, seed: int, ep_dir: Path) -> tuple[R.Episode, list]:
     from dextacwam_ros import bringup
     from dextacwam_ros.sim.tasks import PushPlan, seeded_cube_start
 
+    # one probe per episode, closed before the episode's stack stops: Fast DDS 3.2 can deadlock in a participant
+    # that is removing peers which just left (dextacwam_ros.bringup.ReadyWatcher.close), so no participant of this
+    # process outlives a stack it watched
+    probe = EvalProbe(camera=camera)
     lay = probe.lay
     t_wall = time.monotonic()
     report = ep_dir / "stack_report.json"
@@ -332,9 +336,9 @@ def run_episode(a: argparse.Namespace, probe: EvalProbe, index: int, seed: int, 
         status, note = "error", str(exc)
         values = probe.values()
     finally:
+        probe.close()
         stopped = stop_stack(b)
         note = "; ".join(x for x in (note, stopped) if x)
-        probe_reset_after_stop(probe)
     ep = R.episode_from_counters(index, seed, values, lay.rate_hz, status, time.monotonic() - t_wall, note)
     (ep_dir / "latency_values.json").write_text(json.dumps(values, indent=1, sort_keys=True))
     return ep, frames_rel(frames, values, lay)
@@ -364,11 +368,6 @@ class EpisodeError(RuntimeError):
     """The stack did not come up or a process died: the episode is recorded as an error."""
 
 
-def probe_reset_after_stop(probe: EvalProbe) -> None:
-    time.sleep(0.5)  # reports the stopped processes sent last are delivered before the slate is cleared
-    probe.reset()
-
-
 def frames_rel(frames: list[tuple[int, np.ndarray]], values: dict, lay: Any) -> list[tuple[float, np.ndarray]]:
     """(simulated s since the first command, RGB) for each kept frame (since the sim's start when no command came)."""
     origin = R.counter(values, "sim_node", "stamp_origin_ns", 0)
@@ -393,14 +392,14 @@ def evaluate(a: argparse.Namespace) -> dict[str, Any]:
     variant = variant_name(a)
     t0 = time.monotonic()
     sched = own_priority("inference_node" if a.expert else "monitor_node")
-    probe = EvalProbe(camera=(a.camera or probe_camera()))
+    camera = a.camera or probe_camera()
     episodes: list[R.Episode] = []
     kept: dict[int, list] = {}
     try:
         for i, seed in enumerate(seeds):
             ep_dir = out / "episodes" / f"ep_{seed:05d}"
             ep_dir.mkdir(parents=True, exist_ok=True)
-            ep, frames = run_episode(a, probe, i, seed, ep_dir)
+            ep, frames = run_episode(a, camera, i, seed, ep_dir)
             episodes.append(ep)
             picked = R.pick_frames([t for t, _ in frames], ep.duration_s, SHEET_FRAMES)
             sel = [frames[j] for j in picked]
@@ -415,7 +414,6 @@ def evaluate(a: argparse.Namespace) -> dict[str, Any]:
             if i + 1 < len(seeds):
                 finish(a, out, variant, seeds, episodes, kept, domain, t0, partial=True)  # a run cut short keeps its episodes
     finally:
-        probe.close()
         restore_priority(sched)
     return finish(a, out, variant, seeds, episodes, kept, domain, t0)
 
