@@ -27,11 +27,13 @@ ROOT = Path(__file__).resolve().parent.parent
 TAG = "stack-bench"
 
 
-def run_once(bag: Path, out: Path, synchronous: bool, domain: int) -> dict:
+def run_once(bag: Path, out: Path, synchronous: bool, domain: int, extra: tuple[str, ...] = ()) -> dict:
+    """One bring-up over the bag (extra: more dextacwam-stack arguments, e.g. ("-p", "node:name:=value"))."""
     out.mkdir(parents=True, exist_ok=True)
     report = out / "report.json"
     cmd = [sys.executable, "-m", "dextacwam_ros.bringup", "--bag", str(bag), "--report", str(report),
-           "--log-dir", str(out / "logs"), "--domain-id", str(domain), "--params", str(params_dir() / "stack.yaml")]
+           "--log-dir", str(out / "logs"), "--domain-id", str(domain), "--params", str(params_dir() / "stack.yaml"),
+           *extra]
     if synchronous:
         cmd.append("--synchronous")
     t0 = time.monotonic()

@@ -253,7 +253,8 @@ class ReadyWatcher:
 
         self._rclpy = rclpy
         self.context = rclpy.context.Context()
-        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
+        # args=[]: not sys.argv, whose "-p node:name:=value" rcl would read as (deprecated) remap rules
+        rclpy.init(args=[], context=self.context, signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node("dextacwam_bringup", context=self.context)
         self.ready = threading.Event()
         self.last_status: dict[str, str] = {}

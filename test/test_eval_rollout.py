@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from dextacwam_ros.eval.rollout import (
+    RolloutCancelled,
     RolloutError,
     decode_latents,
     decode_tactile,
@@ -52,6 +53,23 @@ def test_rollout_shape_and_determinism(micro):
     assert (a - rollout_world_model(m, other_memory, num_steps=2, seed=7)).abs().max() > 1e-4
     batched = rollout_world_model(m, clean[None], num_steps=2, seed=7)
     assert batched.shape == (1, *a.shape) and torch.equal(batched[0], a)
+
+
+def test_a_cancelled_rollout_stops_before_its_next_step(micro):
+    """The inference node's prediction worker asks to stop when the node stops: the rollout ends at the next
+    denoising step instead of running on inside torch."""
+    cfg, m = micro
+    asked: list[int] = []
+
+    def cancel_at_third_ask() -> bool:
+        asked.append(1)
+        return len(asked) >= 3
+
+    with pytest.raises(RolloutCancelled, match="step 3 of 5"):
+        rollout_world_model(m, _clean(cfg), num_steps=5, seed=7, cancel=cancel_at_third_ask)
+    assert len(asked) == 3
+    never = rollout_world_model(m, _clean(cfg), num_steps=2, seed=7, cancel=lambda: False)
+    assert torch.equal(never, rollout_world_model(m, _clean(cfg), num_steps=2, seed=7))
 
 
 def test_more_steps_change_the_result(micro):

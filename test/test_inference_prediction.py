@@ -128,6 +128,24 @@ def test_worker_publishes_every_nth_chunk_off_the_caller_thread(policy) -> None:
         w.close(5.0)
 
 
+def test_closing_the_worker_ends_a_rollout_under_way(policy) -> None:
+    """A node stopping mid-rollout: the worker's thread leaves before the rollout's next denoising step and
+    publishes nothing (a thread left inside torch at interpreter exit aborted the inference node)."""
+    lat, health, got = LatencyMonitor(50), {}, []
+    # 2000 denoising steps of the micro model: a rollout far longer than the close below waits
+    w = PredictionWorker(LAY, policy, PredictionParams(True, 1, 2000), lat,
+                         lambda c, lvl, msg, sticky=False: health.__setitem__(c, (lvl, msg)), got.append)
+    t_obs = 3 * 10**12
+    assert w.offer(policy.infer(observation(policy, t_obs, 2), t_obs))
+    deadline = time.monotonic() + 30
+    while w._slot is not None and time.monotonic() < deadline:  # the thread took the job: its rollout runs
+        time.sleep(0.01)
+    time.sleep(0.2)
+    assert w.close(10.0), "the worker thread did not end"
+    assert not got
+    assert lat.counter("predicted_tactile.rollouts") == 0 and lat.counter("predicted_tactile.errors") == 0
+
+
 def test_worker_with_a_vision_only_model_predicts_nothing(tmp_path) -> None:
     path = tmp_path / "micro_vision_only.yaml"
     path.write_text(yaml.safe_dump(load_model_config("micro").replace(tactile_mode="none").to_dict()))

@@ -38,6 +38,7 @@ which the node uses only after checking it equals this encode on the loaded weig
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -55,6 +56,10 @@ from dextacwam_ros.model.vae import encode_mode
 
 class RolloutError(EvalError, ValueError):
     """A rollout / decoding / observation input is inconsistent with the model; the message names it."""
+
+
+class RolloutCancelled(EvalError):
+    """rollout_world_model's `cancel` said stop (checked before each denoising step)."""
 
 
 def hand_pose_input(hand_pose: Any, scale: tuple[float, float]) -> torch.Tensor:
@@ -79,11 +84,13 @@ def rollout_world_model(
     num_steps: int | None = None,
     seed: int | None = None,
     sigma_shift: float | None = None,
+    cancel: Callable[[], bool] | None = None,
 ) -> torch.Tensor:
     """Denoise the future latents: clean [V, C, T_lat, h, w] (or [B, V, ...]) -> future [V, C, T_fut, h, w] float32.
 
     Only the memory slots of `clean` are read (and, with tactile_future_input "observed", the tactile future
-    slots, returned unchanged). num_steps / seed / sigma_shift default to cfg.inference.
+    slots, returned unchanged). num_steps / seed / sigma_shift default to cfg.inference. `cancel` is asked
+    before each denoising step; True raises RolloutCancelled (a node stopping does not wait for the rollout).
     """
     cfg = model.cfg
     inf = cfg.inference
@@ -112,6 +119,8 @@ def rollout_world_model(
     text = model.task_tokens(task, batch=b)
     memory = c[:, :, :, :tm]
     for i in range(n):
+        if cancel is not None and cancel():
+            raise RolloutCancelled(f"cancelled before denoising step {i + 1} of {n}")
         s, s_next = float(sigmas[i]), float(sigmas[i + 1])
         _, ts = model.noised_latents(c, x.to(dt), s)  # per-slot timesteps exactly as in training
         latents = torch.cat([memory, x.to(dt)], dim=3)

@@ -92,8 +92,10 @@ def frame_offsets_ns(layout: Layout, cfg: Any, n_frames: int) -> list[int]:
     return [(i + 1) * stride * layout.period_ns for i in range(n_frames)]
 
 
-def predict_tactile(model: Any, model_obs: Any, num_steps: int, seed: int) -> tuple[np.ndarray, dict[str, float]]:
-    """Rollout + decode: gray uint8 [V_t, frames, H, W] of the tactile future, and its timings (ms)."""
+def predict_tactile(model: Any, model_obs: Any, num_steps: int, seed: int,
+                    cancel: Callable[[], bool] | None = None) -> tuple[np.ndarray, dict[str, float]]:
+    """Rollout + decode: gray uint8 [V_t, frames, H, W] of the tactile future, and its timings (ms). `cancel`: see
+    eval.rollout.rollout_world_model (RolloutCancelled)."""
     import torch
 
     from dextacwam_ros.eval.rollout import decode_tactile, rollout_world_model
@@ -104,7 +106,7 @@ def predict_tactile(model: Any, model_obs: Any, num_steps: int, seed: int) -> tu
     with torch.inference_mode():
         clean = model.observation_latents(o.visual.to(model.device, model.dtype)[None],
                                           o.tactile.to(model.device, model.dtype)[None])
-        fut = rollout_world_model(model, clean, task=o.task, num_steps=num_steps or None, seed=seed)[0]
+        fut = rollout_world_model(model, clean, task=o.task, num_steps=num_steps or None, seed=seed, cancel=cancel)[0]
         t1 = time.perf_counter()
         gray = decode_tactile(model, fut[cfg.num_visual_views:])
     t2 = time.perf_counter()
@@ -167,12 +169,17 @@ class PredictionWorker:
         why = set_normal()  # below the model worker, the spin threads and ingestion
         if why:
             self.set_health("prediction", WARN, why)
+        from dextacwam_ros.eval.rollout import RolloutCancelled
+
         while (job := self._take()) is not None:
             chunk_id, t_obs, model_obs = job
             try:
-                gray, ms = predict_tactile(self.policy.model, model_obs, self.p.predicted_tactile_steps, self.policy.p.seed)
+                gray, ms = predict_tactile(self.policy.model, model_obs, self.p.predicted_tactile_steps, self.policy.p.seed,
+                                           cancel=lambda: self._stop)
                 frames = predicted_frames(self.views, gray, t_obs, frame_offsets_ns(self.layout, self.policy.cfg, gray.shape[1]))
                 self.publish(frames)
+            except RolloutCancelled:
+                return  # close(): the node is stopping
             except Exception as exc:  # noqa: BLE001 - counted and reported; chunks are unaffected
                 self.latency.count("predicted_tactile.errors")
                 self.set_health("prediction", ERROR, f"rollout failed: {type(exc).__name__}: {exc}", sticky=True)
@@ -189,9 +196,14 @@ class PredictionWorker:
     def values(self) -> dict[str, Any]:
         return {"predicted_tactile.views": len(self.views)}
 
-    def close(self, timeout_s: float = 1.0) -> None:
+    def close(self, timeout_s: float = 3.0) -> bool:
+        """Stop the thread: a rollout under way ends before its next denoising step (the shipped model's 10-step
+        rollout took 9.7 s in the stack here, about 1 s a step; a thread left inside torch at interpreter exit
+        aborted the node: "terminate called without an active exception"). True if it ended within timeout_s."""
         with self._cond:
             self._stop = True
             self._cond.notify()
         if self._thread is not None:
             self._thread.join(timeout_s)
+            return not self._thread.is_alive()
+        return True

@@ -218,6 +218,6 @@ class InferenceServer:
             out.update(self.prediction.values())
         return out
 
-    def close(self, timeout_s: float = 1.0) -> None:
+    def close(self, timeout_s: float = 3.0) -> None:
         if self.prediction is not None:
             self.prediction.close(timeout_s)
