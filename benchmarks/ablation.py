@@ -174,6 +174,26 @@ def train_variant(recipe: dict[str, Any], name: str, cfg: dict[str, Any], run_di
             "recipe_total_wall_s": rep.get("total_wall_s"), "val_losses": rep.get("val_losses")}
 
 
+def train_variants(recipe: dict[str, Any], names: list[str], run_dir: Path) -> tuple[dict[str, Any], Path | None]:
+    """Train each named variant of recipe["ablation"]["variants"] (train_variant), the first one's episodes and
+    dataset shared by the others: ({name: entry with status "trained" or "not supported" and why}, the first
+    trained variant's directory or None)."""
+    variants: dict[str, Any] = {}
+    shared: Path | None = None
+    for name in names:
+        entry: dict[str, Any] = {"overrides": recipe["ablation"]["variants"][name] or {}}
+        variants[name] = entry
+        try:
+            cfg = variant_config(recipe["model"], name, entry["overrides"])
+        except ModelConfigError as exc:
+            entry.update(status="not supported", reason=str(exc))
+            log.warning("variant %s: not supported: %s", name, exc)
+            continue
+        entry.update(status="trained", **train_variant(recipe, name, cfg, run_dir, shared))
+        shared = shared or run_dir / name
+    return variants, shared
+
+
 def held_out_dataset(run_dir: Path, ev: dict[str, Any], cameras: list[str], workers: int) -> Path:
     """Recorder episodes with the eval seeds, every one in the validation split."""
 
@@ -272,18 +292,7 @@ def run(recipe_path: Path, run_dir: Path, variants: list[str] | None = None, wor
         "eval": ev, "machine": platform.machine(), "variants": {},
         "definitions": {"contact_phase": CONTACT_PHASE, "mse": MSE_DEF},
     }
-    shared: Path | None = None
-    for name in names:
-        entry: dict[str, Any] = {"overrides": ab["variants"][name] or {}}
-        report["variants"][name] = entry
-        try:
-            cfg = variant_config(recipe["model"], name, entry["overrides"])
-        except ModelConfigError as exc:
-            entry.update(status="not supported", reason=str(exc))
-            log.warning("variant %s: not supported: %s", name, exc)
-            continue
-        entry.update(status="trained", **train_variant(recipe, name, cfg, run_dir, shared))
-        shared = shared or run_dir / name
+    report["variants"], shared = train_variants(recipe, names, run_dir)
     if shared is not None:  # at least one variant trained
         cams = list(recipe.get("dataset", {}).get("cameras", ["head"]))
         ep = {k: ev[k] for k in ("count", "duration_s", "seed0", "task")}

@@ -28,9 +28,8 @@ from typing import Any
 
 import yaml
 
-from benchmarks.ablation import checkpoint_digest, train_variant, variant_config
+from benchmarks.ablation import checkpoint_digest, train_variants
 from benchmarks.report import DOCS, write_section
-from dextacwam_ros.model.errors import ModelConfigError
 from dextacwam_ros.sim import eval_report as R
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -92,19 +91,9 @@ def run(recipe_path: Path, run_dir: Path, variants: list[str] | None = None) -> 
     e = recipe["episodes"]
     report: dict[str, Any] = {
         "recipe": str(recipe_path), "model": recipe["model"], "task": e["task"], "closed_loop": cl,
-        "train_seeds": f"{e['seed0']}..{e['seed0'] + e['count'] - 1}", "machine": platform.machine(), "variants": {},
+        "train_seeds": f"{e['seed0']}..{e['seed0'] + e['count'] - 1}", "machine": platform.machine(),
     }
-    shared: Path | None = None
-    for name in names:
-        entry: dict[str, Any] = {"overrides": ab["variants"][name] or {}}
-        report["variants"][name] = entry
-        try:
-            cfg = variant_config(recipe["model"], name, entry["overrides"])
-        except ModelConfigError as exc:
-            entry.update(status="not supported", reason=str(exc))
-            continue
-        entry.update(status="trained", **train_variant(recipe, name, cfg, run_dir, shared))
-        shared = shared or run_dir / name
+    report["variants"], _ = train_variants(recipe, names, run_dir)
     report["expert"] = closed_loop("expert", None, cl, run_dir)
     for name, entry in report["variants"].items():
         if entry["status"] == "trained":
