@@ -19,12 +19,11 @@ import numpy as np
 
 import dextacwam_ros.sim  # noqa: F401 - MUJOCO_GL before mujoco
 from benchmarks.report import DOCS, write_section
-from dextacwam_ros.sim.config import SimParams
+from dextacwam_ros.sim.config import SIM_TASKS, SimParams
 from dextacwam_ros.sim.scene import HIDDEN_CUBE_X_RANGE_M
 from dextacwam_ros.sim.tasks import HiddenPushExpert, PushTask, run_push
 from dextacwam_ros.sim.world import SimRobot
 
-TASKS = ("push", "push_hidden")
 MAX_S = 10.0
 
 
@@ -60,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     seeds = range(a.seeds)
     t0 = time.perf_counter()
-    res = {t: expert(t, seeds) for t in TASKS}
+    res = {t: expert(t, seeds) for t in SIM_TASKS}
     lo, hi = HIDDEN_CUBE_X_RANGE_M
     # palm x at the touch of a cube starting at the range's quarter points and ends (the expert touches ~49 mm
     # behind the cube's centre)

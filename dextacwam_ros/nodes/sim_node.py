@@ -23,7 +23,7 @@ from sensor_msgs.msg import Image, JointState
 import msg_adapters as ma
 from dextacwam_ros.nodes.common import COMMAND_QOS, FINGER_QOS, SENSOR_QOS, STATE_QOS, StackNode
 from dextacwam_ros.nodes.runner import run_node
-from dextacwam_ros.sim.config import SimParams
+from dextacwam_ros.sim.config import SIM_TASKS, SimParams
 from dextacwam_ros.sim.tasks import PushTask
 from dextacwam_ros.sim.world import WARNINGS, SimRobot
 
@@ -51,7 +51,7 @@ class SimNode(StackNode):
         self._stop = threading.Event()
         self.error: BaseException | None = None
         self.set_health("physics", ma.OK, f"episode seed {self.sim.seed}")
-        self.task = PushTask() if p.task in ("push", "push_hidden") else None  # push_hidden: the push, unseen
+        self.task = PushTask() if p.task in SIM_TASKS else None  # push_hidden: the push, unseen
         self.task_start = self.sim.cube_pose()
         self.task_success = False
         # episode events for an evaluator, as frame numbers (-1: not yet): the first command taken, the first frame judged

@@ -7,6 +7,9 @@ from dataclasses import dataclass
 from dextacwam_ros.core.errors import ParamError
 from dextacwam_ros.core.params import param
 
+# The tasks whose success the sim computes (sim/tasks.py); every one is a push judged by PushTask.
+SIM_TASKS = ("push", "push_hidden")
+
 
 @dataclass
 class SimParams:
@@ -29,7 +32,7 @@ class SimParams:
     publish_clock: bool = param(True, "publish the simulation time on /clock")
     task: str = param("", "task whose success sim_node reports on /diagnostics (component task; sim/tasks.py); "
                       "push_hidden also hides the cube from the cameras and draws its start along a line",
-                      choices=("", "push", "push_hidden"))
+                      choices=("", *SIM_TASKS))
 
     def check(self) -> None:
         if not (0.0 < self.real_time_factor <= 100.0):

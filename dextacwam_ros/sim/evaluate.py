@@ -37,8 +37,8 @@ from typing import Any
 import numpy as np
 
 from dextacwam_ros.sim import eval_report as R
+from dextacwam_ros.sim.config import SIM_TASKS
 
-TASKS = ("push", "push_hidden")
 SHIPPED = "models/dextacwam_tiny_head.safetensors"
 CAMERA_EVERY = 10     # keep every 10th head-camera frame (3 per simulated second) for the contact sheet
 SHEET_FRAMES = 6
@@ -487,7 +487,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
     ap = argparse.ArgumentParser(prog="dextacwam-sim-eval", description=__doc__.split("\n\n")[0])
     ap.add_argument("--checkpoint", default="", help=f"model checkpoint (default: the params file's, {SHIPPED}); 'none': untrained")
-    ap.add_argument("--task", choices=TASKS, default="push")
+    ap.add_argument("--task", choices=SIM_TASKS, default="push")
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--seed", type=int, default=0, help="episode i runs sim seed SEED + i")
     ap.add_argument("--out", type=Path, default=Path("out/sim_eval"))

@@ -45,11 +45,11 @@ from dextacwam_ros.recorder.episode import (
     tactile_compressed_topic,
     wrench_msg,
 )
+from dextacwam_ros.sim.config import SIM_TASKS
 
 GENERATOR = "dextacwam_ros.sim.record"
 GENERATOR_VERSION = "1"
 MANIFEST = "record_manifest.json"
-SIM_TASKS = ("push", "push_hidden")
 
 
 @dataclass

@@ -108,7 +108,7 @@ def generate_episodes(root: Path, cfg: dict[str, Any], workers: int) -> list[Pat
     if source not in EPISODE_SOURCES:
         raise TrainConfigError(f"episodes.source must be one of {list(EPISODE_SOURCES)}, got {source!r}")
     if source == "sim":
-        from dextacwam_ros.sim.record import SIM_TASKS
+        from dextacwam_ros.sim.config import SIM_TASKS
 
         task = str(cfg.get("task", "push"))
         if task not in SIM_TASKS:
