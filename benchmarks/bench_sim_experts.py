@@ -43,12 +43,8 @@ def blind(touch_x: float, seeds: range) -> int:
     task, ok = PushTask(), 0
     for s in seeds:
         sim = SimRobot(SimParams(seed=s, task="push_hidden"), render_cameras=False)
-        ex, start = HiddenPushExpert(sim, task, blind_touch_x=touch_x), sim.cube_pose()
-        for _ in range(int(MAX_S * sim.lay.rate_hz)):
-            sim.set_ee_target(ex.hand, ex.act(sim.lay.period_s))
-            if not sim.step() or ex.done:
-                break
-        ok += bool(task.success(start, sim.cube_pose()))
+        success, _ = run_push(sim, task, max_s=MAX_S, expert=HiddenPushExpert(sim, task, blind_touch_x=touch_x))
+        ok += bool(success)
     return ok
 
 

@@ -63,14 +63,7 @@ def test_without_touch_one_fixed_push_fails_the_starts_far_from_its_guess() -> N
     results = {}
     for seed, x in sorted(((s, hidden_cube_xy(s)[0]) for s in range(40)), key=lambda sx: sx[1])[::13]:
         sim = SimRobot(SimParams(seed=seed, task="push_hidden"), render_cameras=False)
-        ex = HiddenPushExpert(sim, PushTask(), blind_touch_x=mid)
-        task, start = PushTask(), sim.cube_pose()
-        for _ in range(300):
-            sim.set_ee_target(ex.hand, ex.act(sim.lay.period_s))
-            sim.step()
-            if ex.done:
-                break
-        results[round(x, 3)] = task.success(start, sim.cube_pose())
+        results[round(x, 3)], _ = run_push(sim, max_s=10.0, expert=HiddenPushExpert(sim, PushTask(), blind_touch_x=mid))
     xs = sorted(results)
     assert len(xs) >= 3 and not results[xs[0]] and not results[xs[-1]], results
 

@@ -38,6 +38,13 @@ def smooth_path(points: list[np.ndarray], durations: list[float], t_s: float) ->
     return points[-1].copy()
 
 
+def retreat_path(p0: np.ndarray, t_s: float, duration_s: float = 0.8) -> tuple[np.ndarray, bool]:
+    """The experts' end of a push: back 5 cm off the cube and up 12 cm from p0, eased over duration_s; (position
+    t_s in, whether it is done)."""
+    u = min(1.0, t_s / duration_s)
+    return p0 + np.array([-0.05, 0.0, 0.12]) * (u * u * (3.0 - 2.0 * u)), u >= 1.0
+
+
 @dataclass(frozen=True)
 class PushTask:
     push_m: float = 0.08
@@ -95,9 +102,7 @@ class PushExpert:
             if cube[0] >= self.goal[0] - self.stop_early_m or self.t_phase > 4.0 * self.task.push_m / self.speed:
                 self.phase, self.t_phase, self.p = "retreat", 0.0, ee.copy()
         else:
-            u = min(1.0, self.t_phase / 0.8)
-            p = self.p + np.array([-0.05, 0.0, 0.12]) * (u * u * (3.0 - 2.0 * u))  # back off the cube, then up
-            self.done = u >= 1.0
+            p, self.done = retreat_path(self.p, self.t_phase)
         return se3.make_pose(R_TOP_DOWN, p)
 
 
@@ -160,9 +165,7 @@ class HiddenPushExpert:
             if ee[0] >= self.x_touch + self.task.push_m or self.t_phase > 4.0 * self.task.push_m / self.speed:
                 self.phase, self.t_phase, self.p = "retreat", 0.0, ee.copy()
         else:
-            u = min(1.0, self.t_phase / 0.8)
-            p = self.p + np.array([-0.05, 0.0, 0.12]) * (u * u * (3.0 - 2.0 * u))
-            self.done = u >= 1.0
+            p, self.done = retreat_path(self.p, self.t_phase)
         return se3.make_pose(R_TOP_DOWN, p)
 
 
@@ -179,11 +182,11 @@ def make_expert(task_name: str, sim: SimRobot, task: PushTask | None = None) -> 
 
 
 def run_push(sim: SimRobot, task: PushTask | None = None, act: bool = True, max_s: float = 8.0,
-             task_name: str = "push") -> tuple[bool, dict]:
-    """One push (or push_hidden) episode from the sim's current (freshly reset) state; act=False leaves the
-    robot idle."""
+             task_name: str = "push", expert: PushExpert | HiddenPushExpert | None = None) -> tuple[bool, dict]:
+    """One push (or push_hidden) episode from the sim's current (freshly reset) state, with the task's expert (or
+    `expert`, made for this sim and task); act=False leaves the robot idle."""
     task = task or PushTask()
-    expert = make_expert(task_name, sim, task)
+    expert = expert or make_expert(task_name, sim, task)
     cube_start = sim.cube_pose()
     names = [n for n in sim.names.hand_joints if n in sim.lay.joints[f"{expert.hand}_hand"]]
     sim.set_hand_targets(names, np.zeros(len(names)))
