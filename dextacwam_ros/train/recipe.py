@@ -93,6 +93,15 @@ def _make_sim_bag(args: tuple[str, str, float, int, tuple[int, int] | None]) -> 
 EPISODE_SOURCES = ("recorder", "sim")
 
 
+def episode_dir(root: Path, seed: int) -> Path:
+    return root / f"ep_{seed:05d}"
+
+
+def episode_done(root: Path, seed: int) -> bool:
+    """The seed's episode was written: as a training bag, or (a sim episode the expert failed) under failed/."""
+    return any((d / "metadata.yaml").is_file() for d in (episode_dir(root, seed), episode_dir(root / "failed", seed)))
+
+
 def generate_episodes(root: Path, cfg: dict[str, Any], workers: int) -> list[Path]:
     """Episodes with seeds seed0 .. seed0+count-1 (disjoint from the demo bag's seed 0), cameras rendered at
     camera_hw (H, W; default: the source's size; the dataset resizes to the model's image size).
@@ -121,15 +130,15 @@ def generate_episodes(root: Path, cfg: dict[str, Any], workers: int) -> list[Pat
         raise TrainConfigError(f"episodes.camera_hw must be [H, W] (positive integers), got {hw!r}")
     jobs = []
     for i in range(n):
-        out = root / f"ep_{seed0 + i:05d}"
-        if not (out / "metadata.yaml").is_file() and not (root / "failed" / out.name / "metadata.yaml").is_file():
-            jobs.append((str(out), task, float(cfg["duration_s"]), seed0 + i, (int(hw[0]), int(hw[1])) if hw else None))
+        if not episode_done(root, seed0 + i):
+            jobs.append((str(episode_dir(root, seed0 + i)), task, float(cfg["duration_s"]), seed0 + i,
+                         (int(hw[0]), int(hw[1])) if hw else None))
     if jobs:
         root.mkdir(parents=True, exist_ok=True)
         with mp.get_context("spawn").Pool(max(1, workers)) as pool:
             for done in pool.imap_unordered(_make_sim_bag if source == "sim" else _make_bag, jobs):
                 log.info("episode %s", done)
-    return [root / f"ep_{seed0 + i:05d}" for i in range(n) if (root / f"ep_{seed0 + i:05d}" / "metadata.yaml").is_file()]
+    return [d for i in range(n) if ((d := episode_dir(root, seed0 + i)) / "metadata.yaml").is_file()]
 
 
 def _spec(stage: int, sc: StageCfg, trainable: Any, loss_fn: Any, seed: int) -> StageSpec:
@@ -193,9 +202,7 @@ def run_recipe(recipe_path: Path, run_dir: Path, out: Path | None, workers: int 
     if dp.get("bags"):  # your own recordings: bag paths (relative to the recipe file), no synthetic episodes
         bags = [(Path(recipe_path).parent / b).resolve() for b in dp["bags"]]
     else:
-        n_have = sum(any((d / f"ep_{int(r['episodes']['seed0']) + i:05d}" / "metadata.yaml").is_file()
-                         for d in (run_dir / "bags", run_dir / "bags" / "failed"))  # a failed sim episode is done too
-                     for i in range(int(r["episodes"]["count"])))
+        n_have = sum(episode_done(run_dir / "bags", int(r["episodes"]["seed0"]) + i) for i in range(int(r["episodes"]["count"])))
         if n_have == int(r["episodes"]["count"]) and "episodes" in old:
             report["steps"]["episodes"] = {**old["episodes"], "reused": True}
             bags = generate_episodes(run_dir / "bags", r["episodes"], workers)
