@@ -252,6 +252,11 @@ def checkpoint_digest(path: Path) -> str:
     return h.hexdigest()
 
 
+def same_key(stored: Any, key: dict[str, Any]) -> bool:
+    """Whether a key read back from JSON is `key` (compared as JSON: tuples written as lists, and so on)."""
+    return stored == json.loads(json.dumps(key))
+
+
 def cached_evaluation(name: str, checkpoint: Path, ds: Path, train_ds: Path, ev: dict[str, Any],
                       run_dir: Path) -> dict[str, Any]:
     """evaluate_variant, reused from RUN/eval/<name>/ablation_entry.json when that was written for the same
@@ -262,7 +267,7 @@ def cached_evaluation(name: str, checkpoint: Path, ds: Path, train_ds: Path, ev:
     path = run_dir / "eval" / name / "ablation_entry.json"
     if path.is_file():
         old = json.loads(path.read_text())
-        if old.get("key") == json.loads(json.dumps(key)):
+        if same_key(old.get("key"), key):
             log.info("variant %s: evaluation reused from %s", name, path)
             return old["entry"]
         log.info("variant %s: evaluated again: %s changed since %s", name,

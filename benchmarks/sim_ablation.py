@@ -28,7 +28,7 @@ from typing import Any
 
 import yaml
 
-from benchmarks.ablation import checkpoint_digest, train_variants
+from benchmarks.ablation import checkpoint_digest, same_key, train_variants
 from benchmarks.report import DOCS, write_section
 from dextacwam_ros.sim import eval_report as R
 
@@ -44,7 +44,7 @@ def closed_loop(name: str, checkpoint: Path | None, cl: dict[str, Any], run_dir:
     out = run_dir / "closed_loop" / name
     key = {"checkpoint_sha256": checkpoint_digest(checkpoint) if checkpoint else "expert", "closed_loop": cl}
     key_path, report_path = out / "ablation_key.json", out / "report.json"
-    if key_path.is_file() and report_path.is_file() and json.loads(key_path.read_text()) == json.loads(json.dumps(key)):
+    if key_path.is_file() and report_path.is_file() and same_key(json.loads(key_path.read_text()), key):
         log.info("%s: closed-loop report reused from %s", name, report_path)
     else:
         args = ["--task", str(cl["task"]), "--episodes", str(cl["episodes"]), "--seed", str(cl["seed"]),
