@@ -89,7 +89,7 @@ class EvalProbe:
         rclpy.init(context=self.ctx, signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node("dextacwam_sim_eval", context=self.ctx)
         self.lock = threading.Lock()
-        self.reset()
+        self._clear()
         n = self.node
         n.create_subscription(DiagnosticArray, lay.topic("diagnostics"), self._on_diag, DIAG_QOS)
         n.create_subscription(DiagnosticArray, lay.topic("latency"), self._on_latency, DIAG_QOS)
@@ -109,8 +109,8 @@ class EvalProbe:
         self.thread = threading.Thread(target=self._spin, name="sim_eval_probe", daemon=True)
         self.thread.start()
 
-    def reset(self) -> None:
-        """Forget the last episode (called once its processes are gone)."""
+    def _clear(self) -> None:
+        """The episode's state, empty (a probe watches one episode: run_episode makes one per episode)."""
         with self.lock:
             self.ready = False
             self.latency: dict[str, dict[str, str]] = {}
