@@ -18,17 +18,18 @@ import platform
 import time
 from pathlib import Path
 
-from benchmarks.bench_stack import run_once
+from benchmarks.bench_stack import _f, run_once
 from benchmarks.report import DOCS, write_section
 
 ROOT = Path(__file__).resolve().parents[1]
 ON = ("-p", "inference_node:publish_predicted_tactile:=true")
 ROWS = (  # (label, summary key or callable over the report)
-    ("obs -> chunk p50 / p95 (ms)", lambda r: f"{_f(r['summary']['obs_to_chunk_ms.p50'])} / {_f(r['summary']['obs_to_chunk_ms.p95'])}"),
-    ("inference compute p50 (ms)", lambda r: _f(r["summary"]["model_compute_ms.p50"])),
-    ("tactile compression compute p50 (ms)", lambda r: _f(r["summary"]["compress_compute_ms.p50"])),
-    ("chunks published / period p50 (ms)", lambda r: f"{r['run']['chunks_received']} / {_f(r['run']['chunk_period_ms.p50'])}"),
-    ("idle ticks (after warm-up) / commands", lambda r: f"{_f(r['summary']['idle_ticks'])} / {r['run']['commands']}"),
+    ("obs -> chunk p50 / p95 (ms)",
+     lambda r: f"{_f(r['summary']['obs_to_chunk_ms.p50'], 0)} / {_f(r['summary']['obs_to_chunk_ms.p95'], 0)}"),
+    ("inference compute p50 (ms)", lambda r: _f(r["summary"]["model_compute_ms.p50"], 0)),
+    ("tactile compression compute p50 (ms)", lambda r: _f(r["summary"]["compress_compute_ms.p50"], 0)),
+    ("chunks published / period p50 (ms)", lambda r: f"{r['run']['chunks_received']} / {_f(r['run']['chunk_period_ms.p50'], 0)}"),
+    ("idle ticks (after warm-up) / commands", lambda r: f"{_f(r['summary']['idle_ticks'], 0)} / {r['run']['commands']}"),
     ("tick jitter p99 (ms)", lambda r: _f(r["summary"]["tick_jitter_ms.p99"], 2)),
     ("rollouts / predicted images published / chunks dropped while busy",
      lambda r: " / ".join(_node(r, "inference_node", k) for k in
@@ -40,10 +41,6 @@ ROWS = (  # (label, summary key or callable over the report)
      lambda r: f"{r.get('processes', {}).get('inference_node', {}).get('cpu_pct', 'n/a')} / "
                f"{r.get('processes', {}).get('inference_node', {}).get('rss_peak_mb', 'n/a')}"),
 )
-
-
-def _f(v: object, nd: int = 0) -> str:
-    return "n/a" if v is None else (f"{v:.{nd}f}" if isinstance(v, float) else str(v))
 
 
 def _node(rep: dict, node: str, key: str) -> str:
