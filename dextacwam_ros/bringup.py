@@ -468,6 +468,8 @@ def run(a: argparse.Namespace) -> int:
         unclean = {n: c for n, c in codes.items() if c not in (0, -signal.SIGINT)}
         print(f"[bringup] stopped {len(codes)} processes in {time.monotonic() - t_stop:.2f} s"
               + (f"; unclean exits: {unclean}" if unclean else ""), flush=True)
+        for name in unclean:  # a crash in native code leaves its threads' Python stacks there (runner: faulthandler)
+            print(f"[bringup] {name} log tail:\n{b.tail(name, 80)}", flush=True)
         if unclean and rc == 0:
             rc = 1
     if a.report and a.report.exists():

@@ -7,6 +7,7 @@ thread still alive at interpreter exit aborts with "terminate called without an 
 
 from __future__ import annotations
 
+import faulthandler
 import os
 import signal
 import sys
@@ -44,6 +45,8 @@ def die_with_parent(stop: StopFlag) -> str:
 
 
 def run_node(factory: Callable[[], Any], args: Sequence[str] | None = None, threads: int = 1) -> int:
+    # a crash in native code (SIGSEGV, SIGABRT, ...) prints every Python thread's stack to stderr, the node's log
+    faulthandler.enable(all_threads=True)
     configure_ros_env()
     # the whole process first (before rclpy starts its threads, so they inherit it): stack.NodeSpec
     _, why = realtime.apply("process")
