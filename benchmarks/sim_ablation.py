@@ -7,8 +7,9 @@ one closed loop against the MuJoCo robot on the same seeds, with the scripted ex
 The recipe is a `dextacwam-train-recipe` file whose episodes come from the sim (`episodes.source: sim`), plus an
 `ablation:` section: `variants` maps a variant name to its model-config overrides (as in benchmarks/ablation.py,
 whose training step this reuses: every variant on the same episodes and dataset, with the recipe's budget and
-seeds), and `closed_loop` gives the evaluation (task, episodes, seed, max_s). Each trained variant and the expert
-then run `dextacwam-sim-eval` (every node of the stack, real DDS, sim_node judging the task) into
+seeds), `closed_loop` gives the evaluation (task, episodes, seed, max_s), and `stack_variants` runs a trained
+variant again with other `dextacwam-sim-eval` flags (e.g. `--synchronous`, the authors' infer-then-play client, or
+`--switch-policy rtc`). Each trained variant, each stack variant and the expert then run `dextacwam-sim-eval` (every node of the stack, real DDS, sim_node judging the task) into
 RUN/closed_loop/<variant>/. A variant's closed-loop report is reused while its checkpoint's content and the
 settings are unchanged (RUN/closed_loop/<variant>/ablation_key.json), so a rerun after an interruption redoes
 only what did not finish. Writes RUN/sim_ablation_report.json and, with --doc, the `sim-ablation` section of
@@ -37,12 +38,16 @@ TARGET = ("full", "vision_only", 2.0)  # the issue's target: visuo-tactile succe
 log = logging.getLogger("benchmarks.sim_ablation")
 
 
-def closed_loop(name: str, checkpoint: Path | None, cl: dict[str, Any], run_dir: Path) -> dict[str, Any]:
-    """dextacwam-sim-eval of one checkpoint (None: the scripted expert), reused when already run alike."""
+def closed_loop(name: str, checkpoint: Path | None, cl: dict[str, Any], run_dir: Path,
+                flags: list[str] | None = None) -> dict[str, Any]:
+    """dextacwam-sim-eval of one checkpoint (None: the scripted expert), reused when already run alike; `flags`:
+    further sim-eval arguments (a stack variant, e.g. ["--synchronous"])."""
     from dextacwam_ros.sim.evaluate import main as sim_eval
 
     out = run_dir / "closed_loop" / name
     key = {"checkpoint_sha256": checkpoint_digest(checkpoint) if checkpoint else "expert", "closed_loop": cl}
+    if flags:
+        key["flags"] = list(flags)
     key_path, report_path = out / "ablation_key.json", out / "report.json"
     if key_path.is_file() and report_path.is_file() and same_key(json.loads(key_path.read_text()), key):
         log.info("%s: closed-loop report reused from %s", name, report_path)
@@ -50,6 +55,7 @@ def closed_loop(name: str, checkpoint: Path | None, cl: dict[str, Any], run_dir:
         args = ["--task", str(cl["task"]), "--episodes", str(cl["episodes"]), "--seed", str(cl["seed"]),
                 "--max-s", str(cl.get("max_s", 10.0)), "--out", str(out)]
         args += ["--checkpoint", str(checkpoint)] if checkpoint else ["--expert"]
+        args += list(flags or [])
         t0 = time.perf_counter()
         code = sim_eval(args)
         if code != 0 or not report_path.is_file():
@@ -74,6 +80,26 @@ def check_target(variants: dict[str, Any]) -> str:
             f"{a['success_ci95'][0]:.2f}-{a['success_ci95'][1]:.2f} and {b['success_ci95'][0]:.2f}-{b['success_ci95'][1]:.2f})")
 
 
+def check_async(variants: dict[str, Any], stack_variants: dict[str, Any]) -> str:
+    """The issue's second target: the asynchronous stack's success >= the synchronous infer-then-play client's, for
+    every trained variant also run with `--synchronous` (a stack variant)."""
+    sync = {name: e for name, e in stack_variants.items() if e.get("flags") == ["--synchronous"]}
+    if not sync:
+        return "not measured: no variant run synchronously"
+    out = []
+    for name, s in sync.items():
+        a = variants.get(s["variant"], {}).get("summary")
+        if a is None or "summary" not in s:
+            out.append(f"{s['variant']} not measured")
+            continue
+        b = s["summary"]
+        verdict = ("NOT met" if a["success_rate"] < b["success_rate"]
+                   else "met" if a["successes"] else "met only trivially (no success either way)")
+        out.append(f"{s['variant']} {verdict}: asynchronous {a['successes']}/{a['episodes']} against "
+                   f"synchronous {b['successes']}/{b['episodes']}")
+    return "; ".join(out)
+
+
 def run(recipe_path: Path, run_dir: Path, variants: list[str] | None = None) -> dict[str, Any]:
     recipe = yaml.safe_load(Path(recipe_path).read_text())
     ab = recipe.get("ablation") or {}
@@ -82,9 +108,13 @@ def run(recipe_path: Path, run_dir: Path, variants: list[str] | None = None) -> 
         raise SystemExit(f"{recipe_path}: needs episodes.source sim and an `ablation:` section with `variants` and "
                          "`closed_loop` mappings")
     names = variants or list(ab["variants"])
-    unknown = [n for n in names if n not in ab["variants"]]
+    stack_variants = ab.get("stack_variants") or {}
+    unknown = [n for n in names + [sv.get("variant") for sv in stack_variants.values()] if n not in ab["variants"]]
     if unknown:
         raise SystemExit(f"variants {unknown} are not in {recipe_path} (it has {list(ab['variants'])})")
+    bad = [n for n, sv in stack_variants.items() if not isinstance(sv.get("flags"), list) or not sv["flags"]]
+    if bad:
+        raise SystemExit(f"{recipe_path}: stack_variants {bad} need `flags`, a non-empty list of sim-eval arguments")
     cl = {"max_s": 10.0, **ab["closed_loop"]}
     run_dir.mkdir(parents=True, exist_ok=True)
     t_all = time.perf_counter()
@@ -98,7 +128,15 @@ def run(recipe_path: Path, run_dir: Path, variants: list[str] | None = None) -> 
     for name, entry in report["variants"].items():
         if entry["status"] == "trained":
             entry.update(closed_loop(name, Path(entry["checkpoint"]), cl, run_dir))
+    # a trained checkpoint under another stack setting (the synchronous client, a switch policy): same seeds
+    report["stack_variants"] = {}
+    for name, sv in stack_variants.items():
+        entry = report["variants"].get(sv["variant"], {})
+        if entry.get("status") == "trained":
+            report["stack_variants"][name] = {"variant": sv["variant"], "flags": list(sv["flags"]), **closed_loop(
+                name, Path(entry["checkpoint"]), cl, run_dir, flags=sv["flags"])}
     report["target"] = check_target(report["variants"])
+    report["target_async"] = check_async(report["variants"], report["stack_variants"])
     report["wall_s"] = round(time.perf_counter() - t_all, 1)
     (run_dir / "sim_ablation_report.json").write_text(json.dumps(report, indent=2))
     return report
@@ -125,7 +163,11 @@ def section_text(rep: dict[str, Any]) -> str:
             lines.append(f"| {name} (`{ov}`) | {e['status']}: {e.get('reason', '')} | | | | | | | | |")
         else:
             lines.append(R.table_row(f"{name} (`{ov}`)", e["summary"]))
+    for name, e in rep.get("stack_variants", {}).items():
+        lines.append(R.table_row(f"{name} ({e['variant']}, `{' '.join(e['flags'])}`)", e["summary"]))
     lines += ["", f"Target (visuo-tactile success >= 2 x vision-only): {rep['target']}."]
+    if "target_async" in rep:
+        lines += ["", f"Target (asynchronous success >= synchronous): {rep['target_async']}."]
     return "\n".join(lines)
 
 

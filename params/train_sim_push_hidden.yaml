@@ -18,3 +18,6 @@ ablation:
     full: {}                          # cameras and touch
     vision_only: {tactile_mode: none}  # cameras only, no stage 1
   closed_loop: {task: push_hidden, episodes: 20, seed: 30000, max_s: 12.0}
+  stack_variants:                      # a trained variant again, with other dextacwam-sim-eval flags
+    full_synchronous: {variant: full, flags: [--synchronous]}        # the authors' infer-then-play client
+    full_rtc: {variant: full, flags: [--switch-policy, rtc]}         # real-time chunking at chunk switches

@@ -1,6 +1,6 @@
 """dextacwam-sim-eval: evaluate a policy closed loop against the MuJoCo robot, one seeded episode after another.
 
-    dextacwam-sim-eval --checkpoint C --task push --episodes N [--seed S] [--out DIR] [--synchronous] [--max-s T]
+    dextacwam-sim-eval --checkpoint C --task push --episodes N [--seed S] [--out DIR] [--synchronous] [--switch-policy P] [--max-s T]
     dextacwam-sim-eval --expert --task push --episodes N [--seed S] [--out DIR]       # the scripted reference
     python -m dextacwam_ros.sim.evaluate ...
 
@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from dextacwam_ros.core.rtc import SwitchPolicy
 from dextacwam_ros.sim import eval_report as R
 from dextacwam_ros.sim.config import SIM_TASKS
 
@@ -252,6 +253,7 @@ def stack_overrides(a: argparse.Namespace, report: Path) -> dict[str, list[str]]
     argv = ["--params", str(a.params), "--report", str(report)]
     argv += ["--checkpoint", a.checkpoint] if a.checkpoint and not a.expert else []
     argv += ["--synchronous"] if a.synchronous else []
+    argv += ["--switch-policy", a.switch_policy] if a.switch_policy else []
     for p in a.param:
         argv += ["-p", p]
     return bringup.node_overrides(bringup.parse_args(argv))
@@ -377,7 +379,8 @@ def frames_rel(frames: list[tuple[int, np.ndarray]], values: dict, lay: Any) -> 
 
 # ---- the run ----------------------------------------------------------------------------------------------------
 def variant_name(a: argparse.Namespace) -> str:
-    return "expert" if a.expert else ("synchronous" if a.synchronous else "async")
+    base = "expert" if a.expert else ("synchronous" if a.synchronous else "async")
+    return f"{base}, {a.switch_policy}" if a.switch_policy else base
 
 
 def evaluate(a: argparse.Namespace) -> dict[str, Any]:
@@ -430,7 +433,8 @@ def finish(a: argparse.Namespace, out: Path, variant: str, seeds: list[int], epi
             "a success" if e.success else "a failure" for e in R.sheet_episodes(episodes) if e.index in kept)
     policy = ("scripted expert (sim.tasks.PushPlan chunks through the executor)" if a.expert
               else f"checkpoint {a.checkpoint or SHIPPED + ' (params file default)'}, "
-                   f"{'synchronous (infer, then play the chunk)' if a.synchronous else 'asynchronous'}")
+                   f"{'synchronous (infer, then play the chunk)' if a.synchronous else 'asynchronous'}"
+                   + (f", switch policy {a.switch_policy}" if a.switch_policy else ""))
     report = {
         "meta": {"variant": variant, "task": a.task, "policy": policy, "checkpoint": None if a.expert else (a.checkpoint or SHIPPED),
                  "mode": variant, "episodes": len(seeds), "episodes_run": len(episodes), "complete": not partial,
@@ -492,6 +496,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--seed", type=int, default=0, help="episode i runs sim seed SEED + i")
     ap.add_argument("--out", type=Path, default=Path("out/sim_eval"))
     ap.add_argument("--synchronous", action="store_true", help="the authors' infer-then-play client (dextacwam-stack --synchronous)")
+    ap.add_argument("--switch-policy", choices=[p.value for p in SwitchPolicy], default=None,
+                    help="chunk switches for the inference node and the executor together (dextacwam-stack "
+                    "--switch-policy; default: the params file's)")
     ap.add_argument("--expert", action="store_true", help="no model: the task's scripted plan as chunks through the executor")
     ap.add_argument("--max-s", type=float, default=10.0, help="simulated seconds after the first command before an episode fails")
     ap.add_argument("--start-timeout", type=float, default=90.0,
