@@ -2,7 +2,7 @@
 
     python -m benchmarks.bench_sim_experts [--seeds 50] [--no-write]
 
-For each task (push, push_hidden) the scripted expert runs one episode per seed (sim.tasks.run_push, no
+For each task (push, push_hidden, handover) the scripted expert runs one episode per seed (sim.tasks.run_task, no
 cameras rendered). For push_hidden the same motion also runs blind to the contact (HiddenPushExpert with
 blind_touch_x): it acts as if it touched at a fixed palm x, one push for every start. Several fixed x are
 tried and each one's success is reported; the best is the most a policy without touch gets from this motion.
@@ -19,19 +19,20 @@ import numpy as np
 
 import dextacwam_ros.sim  # noqa: F401 - MUJOCO_GL before mujoco
 from benchmarks.report import DOCS, write_section
-from dextacwam_ros.sim.config import SIM_TASKS, SimParams
+from dextacwam_ros.sim.config import EXPERT_MAX_S, SIM_TASKS, SimParams
 from dextacwam_ros.sim.scene import HIDDEN_CUBE_X_RANGE_M
-from dextacwam_ros.sim.tasks import HiddenPushExpert, PushTask, run_push
+from dextacwam_ros.sim.tasks import HiddenPushExpert, PushTask, run_task
 from dextacwam_ros.sim.world import SimRobot
 
-MAX_S = 10.0
+WHO = {"push": "PushExpert (the cube's pose)", "push_hidden": "HiddenPushExpert (fingertip contacts, its own pose)",
+       "handover": "HandoverExpert (the cube's pose; left hand sideways, then right hand forward)"}
 
 
 def expert(task: str, seeds: range) -> dict:
     ok, errs, frames = 0, [], []
     for s in seeds:
         sim = SimRobot(SimParams(seed=s, task=task), render_cameras=False)
-        success, info = run_push(sim, task_name=task, max_s=MAX_S)
+        success, info = run_task(sim, task_name=task, max_s=EXPERT_MAX_S[task])
         ok += bool(success)
         errs.append(float(np.linalg.norm(np.subtract(info["cube_end"][:2], info["goal"][:2]))))
         frames.append(info["frames"])
@@ -43,7 +44,7 @@ def blind(touch_x: float, seeds: range) -> int:
     task, ok = PushTask(), 0
     for s in seeds:
         sim = SimRobot(SimParams(seed=s, task="push_hidden"), render_cameras=False)
-        success, _ = run_push(sim, task, max_s=MAX_S, expert=HiddenPushExpert(sim, task, blind_touch_x=touch_x))
+        success, _ = run_task(sim, task, max_s=EXPERT_MAX_S["push_hidden"], expert=HiddenPushExpert(sim, task, blind_touch_x=touch_x))
         ok += bool(success)
     return ok
 
@@ -67,15 +68,15 @@ def main(argv: list[str] | None = None) -> int:
         "## Scripted experts in the sim",
         "",
         f"`python -m benchmarks.bench_sim_experts --seeds {a.seeds}` on {platform.machine()}, Python "
-        f"{platform.python_version()}: one episode per seed 0..{a.seeds - 1} and task, at most {MAX_S:g} simulated s, "
+        f"{platform.python_version()}: one episode per seed 0..{a.seeds - 1} and task, at most "
+        f"{', '.join(f'{v:g} simulated s ({t})' for t, v in EXPERT_MAX_S.items())}, "
         f"ROS-free, no cameras rendered; {wall:.0f} s wall.",
         "",
         "| task | expert | success | distance to the goal at the end, mean / largest (mm) | frames, mean |",
         "|---|---|---:|---:|---:|",
     ]
     for t, r in res.items():
-        who = "PushExpert (the cube's pose)" if t == "push" else "HiddenPushExpert (fingertip contacts, its own pose)"
-        lines.append(f"| {t} | {who} | {r['ok']}/{r['n']} | {r['err_mean_mm']:.1f} / {r['err_max_mm']:.1f} | "
+        lines.append(f"| {t} | {WHO[t]} | {r['ok']}/{r['n']} | {r['err_mean_mm']:.1f} / {r['err_max_mm']:.1f} | "
                      f"{r['frames_mean']:.0f} |")
     lines += ["", "push_hidden's motion blind to the contact, acting as if it touched at a fixed palm x (one push for "
               "every start):", "", "| palm x at the assumed touch (m) | success |", "|---:|---:|"]

@@ -9,11 +9,11 @@ The recipe is a `dextacwam-train-recipe` file whose episodes come from the sim (
 whose training step this reuses: every variant on the same episodes and dataset, with the recipe's budget and
 seeds), `closed_loop` gives the evaluation (task, episodes, seed, max_s), and `stack_variants` runs a trained
 variant again with other `dextacwam-sim-eval` flags (e.g. `--synchronous`, the authors' infer-then-play client, or
-`--switch-policy rtc`). Each trained variant, each stack variant and the expert then run `dextacwam-sim-eval` (every node of the stack, real DDS, sim_node judging the task) into
-RUN/closed_loop/<variant>/. A variant's closed-loop report is reused while its checkpoint's content and the
-settings are unchanged (RUN/closed_loop/<variant>/ablation_key.json), so a rerun after an interruption redoes
-only what did not finish. Writes RUN/sim_ablation_report.json and, with --doc, the `sim-ablation` section of
-docs/results.md.
+`--switch-policy rtc`). Each trained variant, each stack variant and the expert then run `dextacwam-sim-eval` (every
+node of the stack, real DDS, sim_node judging the task) into RUN/closed_loop/<name>/. A variant's closed-loop report
+is reused while its checkpoint's content and the settings are unchanged
+(RUN/closed_loop/<variant>/ablation_key.json), so a rerun after an interruption redoes only what did not finish.
+Writes RUN/sim_ablation_report.json and, with --doc, the `sim-ablation` section of docs/results.md.
 """
 
 from __future__ import annotations
@@ -87,7 +87,7 @@ def check_async(variants: dict[str, Any], stack_variants: dict[str, Any]) -> str
     if not sync:
         return "not measured: no variant run synchronously"
     out = []
-    for name, s in sync.items():
+    for s in sync.values():
         a = variants.get(s["variant"], {}).get("summary")
         if a is None or "summary" not in s:
             out.append(f"{s['variant']} not measured")

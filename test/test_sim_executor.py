@@ -108,7 +108,7 @@ def test_a_scripted_push_through_the_executor_succeeds_in_the_sim(tmp_path) -> N
         with lock:
             t_start = max(set(poses[LAY.hands[0]]) & set(poses[LAY.hands[1]]))
             T_start = {h: poses[h][t_start] for h in LAY.hands}
-        plan = PushPlan(seeded_cube_start(SEED, LAY), T_start[LAY.hands[0]][:3, 3])
+        plan = PushPlan(seeded_cube_start(SEED, LAY), T_start[LAY.hands[0]][:3, 3], hand=LAY.hands[0])
         t_ready = time.monotonic()
         deadline = time.monotonic() + plan.duration_s * 4 + 30
         while time.monotonic() < deadline:
@@ -119,7 +119,7 @@ def test_a_scripted_push_through_the_executor_succeeds_in_the_sim(tmp_path) -> N
             if done:
                 break
             # the first hand follows the plan, the other holds still
-            rel = expert_chunk(plan, LAY.hands[0], t_start, t0, anchor, T_start, LAY)
+            rel = expert_chunk(plan, t_start, t0, anchor, T_start, LAY)
             arms, hands = ma.chunk_to_msgs(t0, rel, np.zeros((LAY.chunk_len, len(LAY.hand_joint_names))), LAY)
             pub_arms.publish(arms)
             pub_hands.publish(hands)

@@ -11,7 +11,7 @@ pytest.importorskip("mujoco")
 
 from dextacwam_ros.core import se3  # noqa: E402
 from dextacwam_ros.sim.config import SimParams  # noqa: E402
-from dextacwam_ros.sim.tasks import PushTask, run_push  # noqa: E402
+from dextacwam_ros.sim.tasks import PushTask, run_task  # noqa: E402
 from dextacwam_ros.sim.world import SimRobot  # noqa: E402
 
 
@@ -19,12 +19,12 @@ def test_the_scripted_expert_pushes_the_cube_to_the_goal_and_an_idle_robot_does_
     task = PushTask()
     sim = SimRobot(SimParams(seed=7), render_cameras=False)
     start = sim.cube_pose()
-    ok, info = run_push(sim, task)
+    ok, info = run_task(sim, task)
     assert ok, info
     assert np.linalg.norm(sim.cube_pose()[:2, 3] - task.goal(start)[:2]) <= task.tolerance_m
     assert sim.counters["blowup_resets"] == 0 and sim.counters["refused_workspace"] == 0
     idle = SimRobot(SimParams(seed=7), render_cameras=False)
-    ok_idle, info_idle = run_push(idle, task, act=False)
+    ok_idle, info_idle = run_task(idle, task, act=False)
     assert not ok_idle, info_idle
     np.testing.assert_allclose(info_idle["cube_end"], info["cube_start"], atol=1e-3)  # same seeded start, untouched
 

@@ -13,7 +13,7 @@ pytest.importorskip("mujoco")
 
 from dextacwam_ros.sim.config import SimParams  # noqa: E402
 from dextacwam_ros.sim.scene import HIDDEN_CUBE_X_RANGE_M, HIDDEN_CUBE_Y_M, hidden_cube_xy  # noqa: E402
-from dextacwam_ros.sim.tasks import HiddenPushExpert, PushTask, make_expert, run_push, seeded_cube_start  # noqa: E402
+from dextacwam_ros.sim.tasks import HiddenPushExpert, PushTask, make_expert, run_task, seeded_cube_start  # noqa: E402
 from dextacwam_ros.sim.world import SimRobot  # noqa: E402
 
 pytestmark = pytest.mark.timeout(300)
@@ -47,7 +47,7 @@ def test_the_cube_is_not_rendered_and_starts_on_the_line_at_the_seeded_x() -> No
 @pytest.mark.parametrize("seed", [0, 4, 7])
 def test_the_expert_finds_the_cube_by_touch_and_pushes_it_to_the_goal(seed: int) -> None:
     sim = SimRobot(SimParams(seed=seed, task="push_hidden"), render_cameras=False)
-    ok, info = run_push(sim, task_name="push_hidden", max_s=10.0)
+    ok, info = run_task(sim, task_name="push_hidden", max_s=10.0)
     assert ok and info["found"], info
     # it felt the cube before pushing it: its palm stopped feeling about a cube half and the pads' depth behind
     # the cube's centre, not after the cube had moved
@@ -63,7 +63,7 @@ def test_without_touch_one_fixed_push_fails_the_starts_far_from_its_guess() -> N
     results = {}
     for seed, x in sorted(((s, hidden_cube_xy(s)[0]) for s in range(40)), key=lambda sx: sx[1])[::13]:
         sim = SimRobot(SimParams(seed=seed, task="push_hidden"), render_cameras=False)
-        results[round(x, 3)], _ = run_push(sim, max_s=10.0, expert=HiddenPushExpert(sim, PushTask(), blind_touch_x=mid))
+        results[round(x, 3)], _ = run_task(sim, max_s=10.0, expert=HiddenPushExpert(sim, PushTask(), blind_touch_x=mid))
     xs = sorted(results)
     assert len(xs) >= 3 and not results[xs[0]] and not results[xs[-1]], results
 

@@ -24,7 +24,7 @@ import msg_adapters as ma
 from dextacwam_ros.nodes.common import COMMAND_QOS, FINGER_QOS, SENSOR_QOS, STATE_QOS, StackNode
 from dextacwam_ros.nodes.runner import run_node
 from dextacwam_ros.sim.config import SIM_TASKS, SimParams
-from dextacwam_ros.sim.tasks import PushTask
+from dextacwam_ros.sim.tasks import make_task
 from dextacwam_ros.sim.world import WARNINGS, SimRobot
 
 
@@ -51,7 +51,7 @@ class SimNode(StackNode):
         self._stop = threading.Event()
         self.error: BaseException | None = None
         self.set_health("physics", ma.OK, f"episode seed {self.sim.seed}")
-        self.task = PushTask() if p.task in SIM_TASKS else None  # push_hidden: the push, unseen
+        self.task = make_task(p.task, tuple(lay.hands)) if p.task in SIM_TASKS else None
         self.task_start = self.sim.cube_pose()
         self.task_success = False
         # episode events for an evaluator, as frame numbers (-1: not yet): the first command taken, the first frame judged
@@ -135,12 +135,13 @@ class SimNode(StackNode):
 
     def _report_task(self) -> None:
         cube = self.sim.cube_pose()
-        self.task_success = self.task.success(self.task_start, cube)
+        self.task_success = self.task.success(self.task_start, cube, self.sim.cube_touched)
         self.task_goal_error_m = float(np.linalg.norm(cube[:2, 3] - self.task.goal(self.task_start)[:2]))
         if self.task_success and self.task_success_frame < 0:
             self.task_success_frame = self.frames + 1  # the state after this step is published as the next frame
         self.set_health("task", ma.OK, f"{self.p.task}: {'success' if self.task_success else 'not yet'}",
-                        cube=cube[:3, 3].round(4).tolist(), goal=self.task.goal(self.task_start).round(4).tolist())
+                        cube=cube[:3, 3].round(4).tolist(), goal=self.task.goal(self.task_start).round(4).tolist(),
+                        touched_by=sorted(self.sim.cube_touched))
 
     def _publish(self, obs: Any, t_ns: int) -> None:
         lay = self.layout

@@ -7,8 +7,11 @@ from dataclasses import dataclass
 from dextacwam_ros.core.errors import ParamError
 from dextacwam_ros.core.params import param
 
-# The tasks whose success the sim computes (sim/tasks.py); every one is a push judged by PushTask.
-SIM_TASKS = ("push", "push_hidden")
+# The tasks whose success the sim computes (sim/tasks.py: make_task, make_expert, make_plan).
+SIM_TASKS = ("push", "push_hidden", "handover")
+# The longest a scripted-expert episode of each task runs by default, simulated s (the experts take about 3.5, 5.6
+# and 8.3 s: benchmarks/bench_sim_experts.py); dextacwam-sim-record's --max-duration overrides it.
+EXPERT_MAX_S = {"push": 8.0, "push_hidden": 10.0, "handover": 12.0}
 
 
 @dataclass
@@ -31,7 +34,8 @@ class SimParams:
     max_ee_angular_speed_rps: float = param(3.0, "... and turns at most this fast (rad/s)")
     publish_clock: bool = param(True, "publish the simulation time on /clock")
     task: str = param("", "task whose success sim_node reports on /diagnostics (component task; sim/tasks.py); "
-                      "push_hidden also hides the cube from the cameras and draws its start along a line",
+                      "push_hidden also hides the cube from the cameras and draws its start along a line; handover "
+                      "starts it on the left hand's side",
                       choices=("", *SIM_TASKS))
 
     def check(self) -> None:

@@ -12,7 +12,7 @@ inference node reports ready, sim_node starts with the episode's seed and the ta
 first frame sim_node judges a success, or `--max-s` simulated seconds after its first command, or (no command)
 `--start-timeout` wall seconds after the sim started.
 
-`--expert` replaces the model (no inference or compressor node): the task's open-loop plan (sim.tasks.PushPlan
+`--expert` replaces the model (no inference or compressor node): the task's open-loop plan (sim.tasks.make_plan,
 from the seed's cube start) is sent from this process as 54-step chunks, 5 per second, relative to the measured
 EE pose at each chunk's stamp, to the real executor, which drives the sim as it drives it for the model. It is
 the harness's known-good reference.
@@ -46,23 +46,18 @@ SHEET_FRAMES = 6
 
 
 # ---- the expert's chunks (ROS-free) -----------------------------------------------------------------------------
-def push_hand(cube_xyz: np.ndarray, hands: tuple[str, ...]) -> str:
-    """The hand on the cube's side (as sim.tasks.PushExpert picks it)."""
-    return hands[0] if float(cube_xyz[1]) >= 0 else hands[-1]
-
-
-def expert_chunk(plan: Any, hand: str, t_start_ns: int, t0_ns: int, anchor: dict[str, np.ndarray],
+def expert_chunk(plan: Any, t_start_ns: int, t0_ns: int, anchor: dict[str, np.ndarray],
                  hold: dict[str, np.ndarray], lay: Any) -> np.ndarray:
-    """Relative EE poses [chunk_len, hands, 4, 4] of the plan from t0 on, against the measured anchors at t0; the
-    other hand holds its start pose."""
+    """Relative EE poses [chunk_len, hands, 4, 4] of the plan (sim.tasks.make_plan: `targets(t)` {hand: pose}) from t0
+    on, against the measured anchors at t0; a hand the plan does not move holds its start pose."""
     from dextacwam_ros.core import se3
 
     tau = (t0_ns - t_start_ns) / 1e9
     rel = np.empty((lay.chunk_len, len(lay.hands), 4, 4))
     for k in range(lay.chunk_len):
+        targets = plan.targets(tau + k / lay.rate_hz)
         for j, h in enumerate(lay.hands):
-            target = plan.target(tau + k / lay.rate_hz) if h == hand else hold[h]
-            rel[k, j] = se3.relative(anchor[h], target)
+            rel[k, j] = se3.relative(anchor[h], targets.get(h, hold[h]))
     return rel
 
 
@@ -119,13 +114,13 @@ class EvalProbe:
             self.poses: dict[str, dict[int, np.ndarray]] = {h: {} for h in self.lay.hands}
             self.frames_raw: list[bytes] = []
             self.n_camera = 0
-            self.expert: tuple | None = None  # (plan, hand, t_start_ns, hold poses) while an expert episode runs
+            self.expert: tuple | None = None  # (plan, t_start_ns, hold poses) while an expert episode runs
             self.commanded = False  # the executor has published an EE target
             self.chunks_sent = 0
 
-    def start_expert(self, plan: Any, hand: str, t_start_ns: int, hold: dict[str, np.ndarray]) -> None:
+    def start_expert(self, plan: Any, t_start_ns: int, hold: dict[str, np.ndarray]) -> None:
         with self.lock:
-            self.expert = (plan, hand, t_start_ns, hold)
+            self.expert = (plan, t_start_ns, hold)
 
     def _send_expert_chunk(self) -> None:
         with self.lock:
@@ -133,7 +128,7 @@ class EvalProbe:
         got = self.common_pose() if expert is not None else None
         if got is None:
             return
-        plan, hand, t_start, hold = expert
+        plan, t_start, hold = expert
         t0, anchor = got
         if not commanded:
             # the plan's clock starts with the executor's first command: until then (the executor has no EE pose at the
@@ -141,8 +136,8 @@ class EvalProbe:
             # command does not begin mid-plan (a jump through the cube)
             t_start = t0
             with self.lock:
-                self.expert = (plan, hand, t0, hold)
-        self.publish_chunk(t0, expert_chunk(plan, hand, t_start, t0, anchor, hold, self.lay))
+                self.expert = (plan, t0, hold)
+        self.publish_chunk(t0, expert_chunk(plan, t_start, t0, anchor, hold, self.lay))
         with self.lock:
             self.chunks_sent += 1
 
@@ -261,7 +256,7 @@ def stack_overrides(a: argparse.Namespace, report: Path) -> dict[str, list[str]]
 
 def run_episode(a: argparse.Namespace, camera: str, index: int, seed: int, ep_dir: Path) -> tuple[R.Episode, list]:
     from dextacwam_ros import bringup
-    from dextacwam_ros.sim.tasks import PushPlan, seeded_cube_start
+    from dextacwam_ros.sim.tasks import make_plan, seeded_cube_start
 
     # one probe per episode, closed before the episode's stack stops: Fast DDS 3.2 can deadlock in a participant
     # that is removing peers which just left (dextacwam_ros.bringup.ReadyWatcher.close), so no participant of this
@@ -305,8 +300,8 @@ def run_episode(a: argparse.Namespace, camera: str, index: int, seed: int, ep_di
         if a.expert:
             t_start, hold = probe.common_pose()  # type: ignore[misc]
             cube = seeded_cube_start(seed, lay, a.task)
-            hand = push_hand(cube, lay.hands)
-            probe.start_expert(PushPlan(cube, hold[hand][:3, 3]), hand, t_start, hold)
+            plan = make_plan(a.task, cube, {h: hold[h][:3, 3] for h in lay.hands}, tuple(lay.hands))
+            probe.start_expert(plan, t_start, hold)
         max_frames = int(round(a.max_s * lay.rate_hz))
         wall_limit = a.start_timeout + 4.0 * a.max_s + 60.0  # a guard only: the limit is in simulated time
         while True:
@@ -431,7 +426,7 @@ def finish(a: argparse.Namespace, out: Path, variant: str, seeds: list[int], epi
         R.contact_sheet(out / "contact_sheet.png", rows, f"{variant} on {a.task}: head camera, time from the first command")
         figures["contact_sheet.png"] = f"{variant}: head camera frames of " + " and ".join(
             "a success" if e.success else "a failure" for e in R.sheet_episodes(episodes) if e.index in kept)
-    policy = ("scripted expert (sim.tasks.PushPlan chunks through the executor)" if a.expert
+    policy = (f"scripted expert (sim.tasks.make_plan: {a.task}'s open-loop plan as chunks through the executor)" if a.expert
               else f"checkpoint {a.checkpoint or SHIPPED + ' (params file default)'}, "
                    f"{'synchronous (infer, then play the chunk)' if a.synchronous else 'asynchronous'}"
                    + (f", switch policy {a.switch_policy}" if a.switch_policy else ""))

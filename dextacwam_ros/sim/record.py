@@ -45,7 +45,7 @@ from dextacwam_ros.recorder.episode import (
     tactile_compressed_topic,
     wrench_msg,
 )
-from dextacwam_ros.sim.config import SIM_TASKS
+from dextacwam_ros.sim.config import EXPERT_MAX_S, SIM_TASKS
 
 GENERATOR = "dextacwam_ros.sim.record"
 GENERATOR_VERSION = "1"
@@ -86,22 +86,22 @@ class SimEpisode:
         }
 
 
-def _expert(task: str, sim: Any) -> tuple[Any, Any, str]:
-    """(task, expert, commanded hand) of a sim task, from the sim's freshly reset state."""
-    from dextacwam_ros.sim.tasks import PushTask, make_expert
+def _expert(task: str, sim: Any) -> tuple[Any, Any, tuple[str, ...]]:
+    """(task, expert, commanded hands) of a sim task, from the sim's freshly reset state."""
+    from dextacwam_ros.sim.tasks import make_expert, make_task
 
     if task not in SIM_TASKS:
         raise ValueError(f"task must be one of {list(SIM_TASKS)}, got {task!r}")
-    t = PushTask()
+    t = make_task(task, tuple(sim.lay.hands))
     ex = make_expert(task, sim, t)
-    return t, ex, ex.hand
+    return t, ex, ex.hands
 
 
 def record_episode(
     out_dir: str | Path,
     task: str = "push",
     seed: int = 0,
-    max_duration_s: float = 8.0,
+    max_duration_s: float | None = None,
     camera_hw: tuple[int, int] = (240, 320),
     compressed: bool = False,
     tactile_compressed: bool | None = None,
@@ -113,12 +113,15 @@ def record_episode(
 ) -> SimEpisode:
     """Run the task's scripted expert for one seeded episode in the sim and write it as one bag at out_dir.
 
-    The episode ends when the expert is done (its last frame: the retreat's end) or at max_duration_s.
+    The episode ends when the expert is done (its last frame: the retreat's end) or at max_duration_s (default: the
+    task's EXPERT_MAX_S).
     """
     from dextacwam_ros.sim.config import SimParams
     from dextacwam_ros.sim.world import SimRobot
 
     lay = layout or load_layout()
+    if max_duration_s is None:
+        max_duration_s = EXPERT_MAX_S.get(task, 8.0)
     if max_duration_s <= 0:
         raise ValueError(f"max_duration_s must be > 0, got {max_duration_s}")
     tac_comp = compressed if tactile_compressed is None else tactile_compressed
@@ -129,10 +132,11 @@ def record_episode(
     sim = SimRobot(params, lay)
     ts = ma.default_typestore()
     topics = episode_topics(lay, compressed, tac_comp)
-    task_obj, expert, hand = _expert(task, sim)
+    task_obj, expert, hands = _expert(task, sim)
+    hand = ",".join(hands)  # the commanded hand(s), as the episode's metadata names them
     names_all, names_hand = list(lay.all_joint_names), list(lay.hand_joint_names)
     hand_cmd = np.zeros(len(names_hand))  # fingers straight (the push expert's); the idle hand's stay open
-    mine = [i for i, n in enumerate(names_hand) if n in lay.joints[f"{hand}_hand"]]
+    mine = [i for i, n in enumerate(names_hand) if any(n in lay.joints[f"{h}_hand"] for h in hands)]
     if not sim.set_hand_targets([names_hand[i] for i in mine], hand_cmd[mine]):
         raise RuntimeError(f"the sim refused the expert's hand command ({sim.counters})")
     jitter = np.random.default_rng(seed + 7)  # the recorder's jitter stream for the same seed
@@ -158,11 +162,11 @@ def record_episode(
                 w.add_topic(topic, mt)
             while n_frames < n_max:
                 obs = sim.observe()  # frame k: after k control frames
-                T_target = expert.act(dt)  # the expert's command on seeing frame k (executed by the next step)
-                sim.set_ee_target(hand, T_target)
+                for h, T_target in expert.targets(dt).items():  # the expert's command on seeing frame k (executed
+                    sim.set_ee_target(h, T_target)             # by the next step)
                 T_cmd = {h: sim.cmd_T[h].copy() for h in lay.hands}  # the targets in force (a refused one keeps the last)
                 t_ns = start_time_ns + obs.t_ns
-                touching += any(obs.contacts[(hand, f)].active for f in lay.fingers)
+                touching += any(obs.contacts[(h, f)].active for h in hands for f in lay.fingers)
                 _write_frame(w, ts, lay, obs, T_cmd, names_all, names_hand, hand_cmd, t_ns, jitter, compressed, tac_comp,
                              jpeg_quality)
                 n_frames += 1
@@ -174,7 +178,7 @@ def record_episode(
                     blowup = True
                     break
             cube_end = sim.cube_pose()
-            success = bool(not blowup and task_obj.success(cube_start, cube_end))
+            success = bool(not blowup and task_obj.success(cube_start, cube_end, sim.cube_touched))
             w.set_custom_data("n_frames", n_frames)
             w.set_custom_data("success", success)
             w.set_custom_data("expert_done", bool(expert.done))
@@ -187,7 +191,7 @@ def record_episode(
     info = {
         "expert_hand": hand, "cube_start": cube_start[:3, 3].round(4).tolist(), "cube_end": cube_end[:3, 3].round(4).tolist(),
         "goal": goal.round(4).tolist(), "goal_error_m": round(float(np.linalg.norm(cube_end[:2, 3] - goal[:2])), 4),
-        "frames_touching": int(touching), "sim_counters": dict(sim.counters),
+        "frames_touching": int(touching), "cube_touched": sorted(sim.cube_touched), "sim_counters": dict(sim.counters),
     }
     return SimEpisode(int(seed), Path(out_dir), n_frames, success, bool(expert.done), blowup, counts, info,
                       sim_s=n_frames / lay.rate_hz, wall_s=time.perf_counter() - t_wall, cpu_s=time.process_time() - t_cpu)
@@ -290,8 +294,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=1, help="number of episodes (seeds SEED .. SEED+N-1)")
     p.add_argument("--seed", type=int, default=0, help="first seed")
     p.add_argument("--out", type=Path, required=True, help="output directory: OUT/ep_XXXXX bags + record_manifest.json")
-    p.add_argument("--max-duration", type=float, default=8.0,
-                   help="longest episode in simulated seconds (default 8); it ends earlier when the expert is done")
+    p.add_argument("--max-duration", type=float, default=None,
+                   help="longest episode in simulated seconds (default: the task's, "
+                   + ", ".join(f"{t} {v:g}" for t, v in EXPERT_MAX_S.items()) + "); it ends earlier when the expert is done")
     p.add_argument("--camera-hw", type=parse_hw, default=(240, 320), help="camera image size HxW (default 240x320)")
     p.add_argument("--compressed", action="store_true", help="cameras as CompressedImage jpeg (tactile as png)")
     p.add_argument("--raw-tactile", action="store_true", help="with --compressed: keep tactile as raw mono8 Image")

@@ -46,10 +46,25 @@ HIDDEN_CUBE_X_RANGE_M = (0.36, 0.52)
 HIDDEN_CUBE_Y_M = 0.16
 
 
+# handover (sim/tasks.py): the cube starts on the left hand's side, HANDOVER_CUBE_DY_M off the recorder's placement
+# (y 0.09-0.15), and is passed across the midline to HANDOVER_MID_Y_M, where the right hand takes it over
+HANDOVER_CUBE_DY_M = -0.04
+HANDOVER_MID_Y_M = -0.01
+
+
 def hidden_cube_xy(seed: int) -> tuple[float, float]:
     """push_hidden's cube start (x, y) of a seed: x uniform in HIDDEN_CUBE_X_RANGE_M, y fixed."""
     lo, hi = HIDDEN_CUBE_X_RANGE_M
     return float(lo + (hi - lo) * np.random.default_rng([int(seed), 0x41D]).random()), HIDDEN_CUBE_Y_M
+
+
+def task_cube_start(task: str, seed: int, recorder_xy: tuple[float, float], recorder_yaw: float) -> tuple[float, float, float]:
+    """A task's cube start (x, y, yaw) for a seed, from the recorder's seeded placement of that seed."""
+    if task == "push_hidden":  # square to the pads: a flat face meets them, whatever the seed
+        return (*hidden_cube_xy(seed), 0.0)
+    if task == "handover":
+        return float(recorder_xy[0]), float(recorder_xy[1]) + HANDOVER_CUBE_DY_M, float(recorder_yaw)
+    return float(recorder_xy[0]), float(recorder_xy[1]), float(recorder_yaw)
 
 
 @dataclass(frozen=True)

@@ -26,7 +26,7 @@ from dextacwam_ros.recorder import kinematics as kin  # noqa: E402
 from dextacwam_ros.recorder.render_tactile import TactileRenderer  # noqa: E402
 from dextacwam_ros.recorder.scenario import CUBE_HALF_M, R_TOP_DOWN, Contact, draw_params  # noqa: E402
 from dextacwam_ros.sim.config import SimParams  # noqa: E402
-from dextacwam_ros.sim.scene import HOME, build_mjcf, hidden_cube_xy, scene_names  # noqa: E402
+from dextacwam_ros.sim.scene import HOME, build_mjcf, scene_names, task_cube_start  # noqa: E402
 
 # MuJoCo's warning texts come here instead of a MUJOCO_LOG.TXT in the working directory (process-wide)
 WARNINGS: deque[str] = deque(maxlen=20)
@@ -88,6 +88,10 @@ class SimRobot:
         self._cube_body = ids(mujoco.mjtObj.mjOBJ_BODY, self.names.cube)
         self._cube_geom = ids(mujoco.mjtObj.mjOBJ_GEOM, "cube_geom")
         self._table_geom = ids(mujoco.mjtObj.mjOBJ_GEOM, self.names.table)
+        # geom -> hand, for every geom of a hand (the palm is a free body: its subtree's root)
+        palm_hand = {self._palm[h]: h for h in lay.hands}
+        self._geom_hand = {g: palm_hand[int(m.body_rootid[m.geom_bodyid[g]])] for g in range(m.ngeom)
+                           if int(m.body_rootid[m.geom_bodyid[g]]) in palm_hand}
         jids = [ids(mujoco.mjtObj.mjOBJ_JOINT, n) for n in self.names.hand_joints]
         self._hand_qadr = np.array([m.jnt_qposadr[j] for j in jids])
         self._hand_dadr = np.array([m.jnt_dofadr[j] for j in jids])
@@ -129,8 +133,7 @@ class SimRobot:
         self.episode_params = ep
         hidden = self.p.task == "push_hidden"
         m.geom_rgba[self._cube_geom] = [*(np.asarray(ep.cube_rgb) / 255.0), 0.0 if hidden else 1.0]  # alpha 0: not rendered
-        cube_xy = hidden_cube_xy(self.seed) if hidden else ep.cube_xy
-        yaw = 0.0 if hidden else ep.cube_yaw_rad  # square to the pads: a flat face meets them, whatever the seed
+        cx, cy, yaw = task_cube_start(self.p.task, self.seed, ep.cube_xy, ep.cube_yaw_rad)
         m.geom_rgba[self._table_geom, :3] = np.asarray(ep.table_rgb) / 255.0
         mujoco.mj_resetData(m, d)
         self.cmd_T: dict[str, np.ndarray] = {}
@@ -141,7 +144,7 @@ class SimRobot:
             d.mocap_pos[self._mocap[h]] = T[:3, 3]
             d.mocap_quat[self._mocap[h]] = _wxyz(T[:3, :3])
         self._set_free(self._cube_qadr, se3.make_pose(se3.so3_exp(np.array([0.0, 0.0, yaw])),
-                                                      np.array([*cube_xy, CUBE_HALF_M])))
+                                                      np.array([cx, cy, CUBE_HALF_M])))
         d.ctrl[:] = 0.0
         mujoco.mj_forward(m, d)
         self._warn0 = [int(d.warning[w].number) for w in _BLOWUP_WARNINGS]
@@ -149,6 +152,7 @@ class SimRobot:
                                   for k in self.fingers}
         self.frame = 0
         self._prev_arm: np.ndarray | None = None
+        self.cube_touched: set[str] = set()  # the hands that have touched the cube since the reset (step())
         self.episode += 1
 
     def _set_free(self, qadr: int, T: np.ndarray) -> None:
@@ -216,8 +220,18 @@ class SimRobot:
             self.counters["blowup_resets"] += 1
             self.reset(self.seed)
             return False
+        self._note_cube_contacts()
         self.frame += 1
         return True
+
+    def _note_cube_contacts(self) -> None:
+        """Add the hands whose geoms touch the cube after this frame's physics to cube_touched."""
+        d, cube = self.data, self._cube_geom
+        for i in range(d.ncon):
+            g1, g2 = int(d.contact[i].geom1), int(d.contact[i].geom2)
+            other = g2 if g1 == cube else g1 if g2 == cube else -1
+            if other in self._geom_hand:
+                self.cube_touched.add(self._geom_hand[other])
 
     @property
     def t_ns(self) -> int:

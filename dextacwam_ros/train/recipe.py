@@ -107,7 +107,7 @@ def generate_episodes(root: Path, cfg: dict[str, Any], workers: int) -> list[Pat
     camera_hw (H, W; default: the source's size; the dataset resizes to the model's image size).
 
     source "recorder" (default): the synthetic recorder's task (handover, handover_touch, wipe), duration_s each.
-    source "sim": the MuJoCo robot's scripted expert (dextacwam-sim-record; push, push_hidden), at most duration_s
+    source "sim": the MuJoCo robot's scripted expert (dextacwam-sim-record; push, push_hidden, handover), at most duration_s
     each (an episode ends when the expert is done). Episodes the expert failed are kept in failed/ and left
     out of the list returned."""
     seed0, n = int(cfg["seed0"]), int(cfg["count"])
