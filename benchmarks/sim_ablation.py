@@ -100,7 +100,7 @@ def check_async(variants: dict[str, Any], stack_variants: dict[str, Any]) -> str
     return "; ".join(out)
 
 
-def run(recipe_path: Path, run_dir: Path, variants: list[str] | None = None) -> dict[str, Any]:
+def run(recipe_path: Path, run_dir: Path, variants: list[str] | None = None, stack_variants_on: bool = True) -> dict[str, Any]:
     recipe = yaml.safe_load(Path(recipe_path).read_text())
     ab = recipe.get("ablation") or {}
     if recipe.get("episodes", {}).get("source") != "sim" or not isinstance(ab.get("variants"), dict) \
@@ -108,7 +108,7 @@ def run(recipe_path: Path, run_dir: Path, variants: list[str] | None = None) -> 
         raise SystemExit(f"{recipe_path}: needs episodes.source sim and an `ablation:` section with `variants` and "
                          "`closed_loop` mappings")
     names = variants or list(ab["variants"])
-    stack_variants = ab.get("stack_variants") or {}
+    stack_variants = (ab.get("stack_variants") or {}) if stack_variants_on else {}
     unknown = [n for n in names + [sv.get("variant") for sv in stack_variants.values()] if n not in ab["variants"]]
     if unknown:
         raise SystemExit(f"variants {unknown} are not in {recipe_path} (it has {list(ab['variants'])})")
@@ -176,12 +176,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--recipe", type=Path, default=ROOT / "params" / "train_sim_push_hidden.yaml")
     ap.add_argument("--run-dir", type=Path, default=ROOT / "runs" / "sim_push_hidden")
     ap.add_argument("--variants", nargs="+", default=None, help="a subset of the recipe's variants (default: all)")
+    ap.add_argument("--no-stack-variants", action="store_true", help="skip the recipe's stack_variants (their runs "
+                    "are kept and reused by a later run with them)")
     ap.add_argument("--doc", action="store_true", help="write the sim-ablation section of docs/results.md")
     ap.add_argument("--from-report", action="store_true", help="only regenerate the doc from RUN_DIR's report")
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     rep = (json.loads((a.run_dir / "sim_ablation_report.json").read_text()) if a.from_report
-           else run(a.recipe, a.run_dir, a.variants))
+           else run(a.recipe, a.run_dir, a.variants, stack_variants_on=not a.no_stack_variants))
     text = section_text(rep).replace(str(ROOT) + "/", "")
     if a.doc or a.from_report:
         write_section(DOCS / "results.md", "sim-ablation", text)

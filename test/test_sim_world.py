@@ -190,3 +190,35 @@ def test_a_physics_blow_up_resets_the_episode_and_is_counted() -> None:
     for _ in range(3):
         assert sim.step()
     assert sim.counters["blowup_resets"] == 1
+
+
+@pytest.mark.parametrize("task", ["push_hidden", "handover"])
+def test_arm_joint_states_stay_continuous_through_an_expert_episode(task: str) -> None:
+    """The wrist roll of a palm facing down sits at pi, where atan2 flips between +pi and -pi with the smallest
+    motion; the sim reports every arm angle on the branch around its home-pose value, so a demonstration has no
+    2 pi jumps in a joint that hardly moved (they made q01..q99 normalisation blow up to |z| ~ 1e4)."""
+    from dextacwam_ros.recorder import kinematics as kin
+    from dextacwam_ros.sim.tasks import make_expert
+
+    sim = SimRobot(SimParams(seed=3, task=task), render_cameras=False)
+    expert, arm = make_expert(task, sim), []
+    for _ in range(400):
+        for hand, T in expert.targets(sim.lay.period_s).items():
+            sim.set_ee_target(hand, T)
+        sim.step()
+        arm.append(sim.observe(images=False).position[:14])
+        if expert.done:
+            break
+    q = np.asarray(arm)
+    assert expert.done and np.abs(np.diff(q, axis=0)).max() < 0.5  # rad per frame: the palms move smoothly
+    # the raw atan2 angles of the same poses do flip (what the branch removes), and agree modulo 2 pi
+    raw = np.concatenate([kin.arm_joint_angles(home_pose(i), i) for i in range(2)])
+    centred = np.concatenate([kin.arm_joint_angles(home_pose(i), i, raw[7 * i:7 * i + 7]) for i in range(2)])
+    np.testing.assert_allclose(centred, raw)
+    T = home_pose(0) @ se3.make_pose(se3.so3_exp(np.array([0.0, 0.0, 0.01])), np.zeros(3))
+    a, b = (kin.arm_joint_angles(T @ se3.make_pose(se3.so3_exp(np.array([s * 0.02, 0.0, 0.0])), np.zeros(3)), 0)
+            for s in (1.0, -1.0))
+    assert np.abs(a - b).max() > 6.0  # raw: a 2 pi flip between two poses 0.04 rad apart
+    a, b = (kin.arm_joint_angles(T @ se3.make_pose(se3.so3_exp(np.array([s * 0.02, 0.0, 0.0])), np.zeros(3)), 0, raw[:7])
+            for s in (1.0, -1.0))
+    assert np.abs(a - b).max() < 0.1

@@ -44,8 +44,13 @@ def arm_chain(T_ee: np.ndarray, hand_index: int) -> tuple[np.ndarray, np.ndarray
     return S, E, W
 
 
-def arm_joint_angles(T_ee: np.ndarray, hand_index: int) -> np.ndarray:
-    """7 joint angles (rad) consistent with arm_chain: shoulder yaw/pitch/roll, elbow, wrist ZYX."""
+def arm_joint_angles(T_ee: np.ndarray, hand_index: int, center: np.ndarray | None = None) -> np.ndarray:
+    """7 joint angles (rad) consistent with arm_chain: shoulder yaw/pitch/roll, elbow, wrist ZYX.
+
+    The angles come from atan2, in (-pi, pi]. A pose whose wrist angle sits at pi (the palm straight down has
+    the wrist roll there) then flips between +pi and -pi with the smallest motion, a 2 pi jump in a joint that
+    did not move. With `center` (7 angles, e.g. those of the home pose) every angle is taken on the branch within
+    pi of its centre instead, so motions around the centre stay continuous."""
     S, E, W = arm_chain(T_ee, hand_index)
     u = E - S
     f = W - E
@@ -58,7 +63,11 @@ def arm_joint_angles(T_ee: np.ndarray, hand_index: int) -> np.ndarray:
     q5 = np.arctan2(R[1, 0], R[0, 0])
     q6 = np.arcsin(np.clip(-R[2, 0], -1.0, 1.0))
     q7 = np.arctan2(R[2, 1], R[2, 2])
-    return np.array([q1, q2, q3, q4, q5, q6, q7])
+    q = np.array([q1, q2, q3, q4, q5, q6, q7])
+    if center is None:
+        return q
+    c = np.asarray(center, dtype=np.float64)
+    return c + np.mod(q - c + np.pi, 2.0 * np.pi) - np.pi
 
 
 def hand_joint_angles(closure: np.ndarray) -> np.ndarray:

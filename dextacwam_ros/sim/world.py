@@ -121,6 +121,7 @@ class SimRobot:
         self._taxel_uv = np.stack([span(body[:, 2]) * (tw - 1), span(body[:, 0]) * (th - 1)], axis=-1)
         self._uv_center = ((tw - 1) / 2.0, (th - 1) / 2.0)
         self.counters = dict.fromkeys(COUNTERS, 0)
+        self._arm_center = [kin.arm_joint_angles(home_pose(i), i) for i in range(len(lay.hands))]
         self.episode = 0
         self.reset(int(p.seed))
 
@@ -310,7 +311,8 @@ class SimRobot:
         depth = {k: self.taxel_depth(k) for k in self.fingers}
         contacts = {k: self.contact_of(depth[k], wr[k]) for k in self.fingers}
         tac = {k: self.tactile_renderers[k].render(contacts[k], self.frame) for k in self.fingers} if images else {}
-        arm = np.concatenate([kin.arm_joint_angles(ee[h], i) for i, h in enumerate(lay.hands)])
+        # on the branch around the home pose's angles: no 2 pi flips of the wrist roll, which sits at pi there
+        arm = np.concatenate([kin.arm_joint_angles(ee[h], i, self._arm_center[i]) for i, h in enumerate(lay.hands)])
         arm_v = np.zeros_like(arm) if self._prev_arm is None else (arm - self._prev_arm) * (1e9 / self.frame_ns)
         self._prev_arm = arm
         q = np.concatenate([arm, d.qpos[self._hand_qadr]])
