@@ -527,3 +527,26 @@ def test_compressed_bare_mcap_and_sqlite3_inputs(tmp_path):
     assert (
         a.entry["topics"][LAY.topic("camera_compressed", view="head")]["msgtype"] == "sensor_msgs/msg/CompressedImage"
     )
+
+
+def test_an_almost_constant_dimension_with_rare_jumps_is_reported_by_name():
+    """A wrist angle at its branch cut flips by 2 pi in a few samples: its q01..q99 spread is floored, and the flips
+    normalise to |x| ~ 1e4. The stats list it (extreme_dims) and the builder's report names it by the layout."""
+    from dextacwam_ros.dataset.build import extreme_report
+    from dextacwam_ros.dataset.stats import EXTREME_Z, DatasetStats, KeyStats, RunningStats
+
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(2000, LAY.state.width))
+    x[:, 6] = np.pi  # left_arm_joints[6]: constant ...
+    x[::500, 6] = -np.pi  # ... but for 4 flips (0.2 %: inside q01..q99's tails)
+    rs = RunningStats(LAY.state.width)
+    for part in np.array_split(x, 7):
+        rs.update(part)
+    st = rs.result(std_floor=1e-3, spread_floor=1e-3)
+    assert [d for d, _ in st.extreme_dims] == [6]  # the Gaussian dimensions reach |x| ~ 1.6, not EXTREME_Z
+    z = st.extreme_dims[0][1]
+    assert z > EXTREME_Z and abs(st.to_unit(x[1])[6] - st.to_unit(x[500])[6]) > 1000
+    assert KeyStats.from_json(json.loads(json.dumps(st.to_json()))).extreme_dims == st.extreme_dims
+    (line,) = extreme_report(DatasetStats({"state": st}), LAY)
+    assert "stats state: 1 dimension" in line and "left_arm_joints[6]" in line
+    assert extreme_report(DatasetStats({"state": KeyStats.from_json({**st.to_json(), "extreme_dims": []})}), LAY) == []

@@ -125,7 +125,7 @@ def _info(store: DatasetStore) -> None:
     for k, st in store.stats.keys.items():
         print(
             f"  stats {k:13s} width {st.mean.size:4d}  n {st.n}  std floored {len(st.std_floored_dims)} dims, "
-            f"spread widened {len(st.spread_widened_dims)}"
+            f"spread widened {len(st.spread_widened_dims)}, extreme {len(st.extreme_dims)}"
         )
     for k, v in m.get("latents", {}).items():
         print(f"  latents {k}: encoder {v['encoder_id']}, source {v['source']}, shape {v['latent_shape']} {v['dtype']}")

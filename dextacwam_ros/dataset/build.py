@@ -19,7 +19,7 @@ from dextacwam_ros.dataset.flow import FLOW_CHANNELS
 from dextacwam_ros.dataset.manifest import MANIFEST_NAME, SCHEMA_NAME, SCHEMA_VERSION, layout_hash, write_json_atomic
 from dextacwam_ros.dataset.shards import ShardReader
 from dextacwam_ros.dataset.split import split_bags
-from dextacwam_ros.dataset.stats import DatasetStats, RunningStats
+from dextacwam_ros.dataset.stats import EXTREME_Z, DatasetStats, RunningStats
 from dextacwam_ros.layout import Layout, load_layout
 
 _STATS_BATCH = 64  # anchors per batch when streaming the action chunks
@@ -153,6 +153,38 @@ def compute_stats(
     return DatasetStats({k: s.result(params.std_floor, params.spread_floor) for k, s in keys.items() if s.n})
 
 
+def _block_label(blocks: Any, i: int) -> str:
+    off = 0
+    for name, width in blocks:
+        if i < off + width:
+            return f"{name}[{i - off}]"
+        off += width
+    return f"[{i}]"
+
+
+def extreme_report(stats: DatasetStats, lay: Layout) -> list[str]:
+    """One line per statistics key with dimensions whose extreme sample normalises beyond EXTREME_Z (stats.py),
+    naming each dimension by the layout (e.g. `state left_arm_joints[6]`, `action_step step 3 state[6]`)."""
+    a_w = lay.action.width
+    label = {
+        "state": lambda i: _block_label(lay.state.blocks, i),
+        "action": lambda i: _block_label(lay.action.blocks, i),
+        "action_step": lambda i: f"step {i // a_w} {_block_label(lay.action.blocks, i % a_w)}",
+        "hand_pose": lambda i: f"hand joint {i}",
+        "tactile_flow": lambda i: ("dx", "dy", "div")[i] if i < 3 else f"[{i}]",
+    }
+    lines = []
+    for key, st in stats.keys.items():
+        if st.extreme_dims:
+            worst = sorted(st.extreme_dims, key=lambda d: -d[1])
+            shown = ", ".join(f"{label.get(key, str)(int(d))} |x| {z:g}" for d, z in worst[:6])
+            more = f" and {len(worst) - 6} more" if len(worst) > 6 else ""
+            lines.append(f"WARNING stats {key}: {len(worst)} dimension(s) with a sample beyond {EXTREME_Z:g} in "
+                         f"normalised units (q01..q99 -> [-1, 1]), almost constant with rare large jumps (an angle "
+                         f"wrapping at +-pi, a glitch?): {shown}{more}")
+    return lines
+
+
 def _prepare_out(out: Path, overwrite: bool) -> Path:
     if out.exists():
         if not overwrite:
@@ -230,6 +262,8 @@ def build_dataset(
         split["val"] = [e["id"] for e in episodes if e["split"] == "val"]
         stats_eps = [e for e in episodes if e["split"] == "train"] or episodes  # eval_only: its own episodes
         stats = compute_stats(partial, stats_eps, lay, p, progress)
+        for line in extreme_report(stats, lay):
+            print(f"dextacwam-dataset: {line}", file=sys.stderr)
         manifest = {
             "schema": SCHEMA_NAME,
             "schema_version": SCHEMA_VERSION,

@@ -5,6 +5,11 @@ mean and std are exact over every sample (streamed, Chan's parallel update in fl
 rows than `max_rows`. Floors (a near-zero std broke one of the authors' checkpoints):
 std = max(std_raw, std_floor); where q99 - q01 < spread_floor the interval is widened symmetrically about its centre
 to spread_floor. The raw values and the floored dimensions are kept beside them.
+
+Each dimension's smallest and largest sample is tracked too: a dimension whose extreme lies more than EXTREME_Z
+half-spreads from the q01..q99 centre (normalised |x| > EXTREME_Z, where q01..q99 maps to [-1, 1]) is listed in
+`extreme_dims` and reported by the dataset builder. Such a dimension is almost constant with rare large jumps (an
+angle flipping by 2 pi at its branch cut, a glitch), and its normalised training targets would dominate the loss.
 """
 
 from __future__ import annotations
@@ -17,6 +22,7 @@ from numpy.typing import NDArray
 
 F64 = NDArray[np.float64]
 EPS = 1e-6  # the authors' guard in (x - q01) / (q99 - q01 + 1e-6) * 2 - 1
+EXTREME_Z = 20.0  # normalised units (q01..q99 -> [-1, 1]) beyond which a dimension's extreme is reported
 
 
 class RunningStats:
@@ -27,6 +33,8 @@ class RunningStats:
         self.n = 0
         self.mean = np.zeros(self.width)
         self.m2 = np.zeros(self.width)
+        self.lo = np.full(self.width, np.inf)
+        self.hi = np.full(self.width, -np.inf)
         self.stride = max(int(sample_stride), 1)
         self._offset = 0
         self._sample: list[np.ndarray] = []
@@ -44,6 +52,8 @@ class RunningStats:
         self.mean = self.mean + delta * (nb / tot)
         self.m2 = self.m2 + m2b + delta**2 * (self.n * nb / tot)
         self.n = tot
+        self.lo = np.minimum(self.lo, x.min(axis=0))
+        self.hi = np.maximum(self.hi, x.max(axis=0))
         first = (-self._offset) % self.stride
         self._sample.append(x[first :: self.stride].astype(np.float32 if self.stride > 1 else np.float64))
         self._offset += nb
@@ -54,7 +64,8 @@ class RunningStats:
         sample = np.concatenate(self._sample, axis=0).astype(np.float64)
         std_raw = np.sqrt(self.m2 / self.n)
         q01, q99 = np.percentile(sample, [1, 99], axis=0)
-        return KeyStats.with_floors(self.mean, std_raw, q01, q99, self.n, sample.shape[0], std_floor, spread_floor)
+        return KeyStats.with_floors(self.mean, std_raw, q01, q99, self.n, sample.shape[0], std_floor, spread_floor,
+                                    lo=self.lo, hi=self.hi)
 
 
 @dataclass(frozen=True)
@@ -72,6 +83,7 @@ class KeyStats:
     n_quantile_rows: int
     std_floored_dims: list[int] = field(default_factory=list)
     spread_widened_dims: list[int] = field(default_factory=list)
+    extreme_dims: list[list[float]] = field(default_factory=list)  # [dim, normalised |x| of its extreme] (> EXTREME_Z)
 
     @classmethod
     def with_floors(
@@ -84,6 +96,8 @@ class KeyStats:
         n_q: int,
         std_floor: float,
         spread_floor: float,
+        lo: F64 | None = None,
+        hi: F64 | None = None,
     ) -> KeyStats:
         std = np.maximum(std_raw, std_floor)
         spread = q99_raw - q01_raw
@@ -91,6 +105,11 @@ class KeyStats:
         centre = (q99_raw + q01_raw) / 2
         q01 = np.where(narrow, centre - spread_floor / 2, q01_raw)
         q99 = np.where(narrow, centre + spread_floor / 2, q99_raw)
+        extreme: list[list[float]] = []
+        if lo is not None and hi is not None:
+            half = (q99 - q01 + EPS) / 2
+            z = np.maximum(np.abs(np.asarray(hi) - centre), np.abs(np.asarray(lo) - centre)) / half
+            extreme = [[int(i), round(float(z[i]), 1)] for i in np.flatnonzero(z > EXTREME_Z)]
         return cls(
             np.asarray(mean, float),
             std,
@@ -103,6 +122,7 @@ class KeyStats:
             int(n_q),
             np.flatnonzero(std_raw < std_floor).tolist(),
             np.flatnonzero(narrow).tolist(),
+            extreme,
         )
 
     def to_json(self) -> dict[str, Any]:
@@ -118,6 +138,7 @@ class KeyStats:
             "n_quantile_rows": self.n_quantile_rows,
             "std_floored_dims": self.std_floored_dims,
             "spread_widened_dims": self.spread_widened_dims,
+            "extreme_dims": self.extreme_dims,
         }
 
     @classmethod
@@ -132,6 +153,7 @@ class KeyStats:
             n_quantile_rows=int(d["n_quantile_rows"]),
             std_floored_dims=list(d.get("std_floored_dims", [])),
             spread_widened_dims=list(d.get("spread_widened_dims", [])),
+            extreme_dims=[list(x) for x in d.get("extreme_dims", [])],
         )
 
     # -- normalisation (the authors' formulas) ---------------------------------------------------------
