@@ -60,6 +60,25 @@ def test_an_expert_push_through_the_stack_succeeds_and_is_reported(tmp_path: Pat
     assert (out / "episodes" / "ep_00007" / "frames.npz").is_file()
 
 
+def test_an_expert_handover_on_simulated_time_at_half_speed_succeeds(tmp_path: Path) -> None:
+    """Both hands through the executor (make_plan's chunks), with every stack node on use_sim_time driven by
+    sim_node's /clock at real_time_factor 0.5: the episode's limits and times are simulated seconds."""
+    out = tmp_path / "handover"
+    rc = main(["--expert", "--task", "handover", "--episodes", "1", "--seed", "2", "--out", str(out), "--max-s", "12",
+               "--sim-time", "-p", "sim_node:real_time_factor:=0.5", *SMALL_CAMERA])
+    report = _report(out)
+    (ep,) = report["episodes"]
+    assert ep["status"] == "success" and rc == 0, ep
+    assert 0 < ep["time_to_success_s"] <= 12 and ep["chunks"] >= 1
+    _finite_counts(ep)
+    logs = out / "episodes" / "ep_00002" / "logs"
+    params = {f.name.split(".")[0]: f.read_text() for f in logs.glob("*.params.yaml")}
+    assert {"executor_node", "camera_node", "tactile_node", "sim_node"} <= set(params), sorted(params)
+    for node, text in params.items():  # the clock's source runs on the wall clock, every other node on /clock
+        assert ("use_sim_time: true" in text) == (node != "sim_node"), node
+    assert "real_time_factor: 0.5" in params["sim_node"]
+
+
 def test_a_short_model_episode_produces_the_nodes_counts(tmp_path: Path) -> None:
     out = tmp_path / "model"
     main(["--task", "push", "--episodes", "1", "--seed", "3", "--out", str(out), "--max-s", "1.5", *SMALL_CAMERA])

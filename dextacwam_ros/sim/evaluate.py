@@ -1,6 +1,7 @@
 """dextacwam-sim-eval: evaluate a policy closed loop against the MuJoCo robot, one seeded episode after another.
 
-    dextacwam-sim-eval --checkpoint C --task push --episodes N [--seed S] [--out DIR] [--synchronous] [--switch-policy P] [--max-s T]
+    dextacwam-sim-eval --checkpoint C --task push --episodes N [--seed S] [--out DIR] [--synchronous] [--switch-policy P]
+                       [--sim-time] [--max-s T]
     dextacwam-sim-eval --expert --task push --episodes N [--seed S] [--out DIR]       # the scripted reference
     python -m dextacwam_ros.sim.evaluate ...
 
@@ -249,6 +250,7 @@ def stack_overrides(a: argparse.Namespace, report: Path) -> dict[str, list[str]]
     argv += ["--checkpoint", a.checkpoint] if a.checkpoint and not a.expert else []
     argv += ["--synchronous"] if a.synchronous else []
     argv += ["--switch-policy", a.switch_policy] if a.switch_policy else []
+    argv += ["--sim-time"] if a.sim_time else []
     for p in a.param:
         argv += ["-p", p]
     return bringup.node_overrides(bringup.parse_args(argv))
@@ -494,6 +496,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--switch-policy", choices=[p.value for p in SwitchPolicy], default=None,
                     help="chunk switches for the inference node and the executor together (dextacwam-stack "
                     "--switch-policy; default: the params file's)")
+    ap.add_argument("--sim-time", action="store_true",
+                    help="every stack node on use_sim_time, driven by sim_node's /clock (dextacwam-stack --sim-time); "
+                    "with -p sim_node:real_time_factor:=F the whole stack runs F x real time")
     ap.add_argument("--expert", action="store_true", help="no model: the task's scripted plan as chunks through the executor")
     ap.add_argument("--max-s", type=float, default=10.0, help="simulated seconds after the first command before an episode fails")
     ap.add_argument("--start-timeout", type=float, default=90.0,
