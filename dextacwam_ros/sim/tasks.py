@@ -117,6 +117,12 @@ def make_task(task_name: str, hands: tuple[str, ...]) -> Task:
     raise ValueError(f"unknown sim task {task_name!r} (push, push_hidden, handover)")
 
 
+def _approach(start: np.ndarray, above: np.ndarray, down: np.ndarray) -> tuple[list[np.ndarray], list[float]]:
+    """Waypoints start -> above -> down and their durations at 0.25 m/s (0.3 s at least each)."""
+    points = [start, above, down]
+    return points, [max(0.3, float(np.linalg.norm(b - a)) / 0.25) for a, b in zip(points, points[1:], strict=False)]
+
+
 class _OneHand:
     """The multi-hand interface of a one-hand expert: `hands` and `targets(dt)` ({hand: EE target})."""
 
@@ -147,8 +153,7 @@ class PushExpert(_OneHand):
         self.z_push = 0.006 + TIP_REACH_M  # fingertips 6 mm above the table
         x0 = c[0] - CUBE_HALF_M * 1.45 - PAD_OFFSET_M - 0.02  # pads clear of the cube's back whatever its yaw
         start = sim.ee_pose(self.hand)[:3, 3]
-        self.approach = [start, np.array([x0, c[1], 0.16]), np.array([x0, c[1], self.z_push])]
-        self.durations = [max(0.3, float(np.linalg.norm(b - a)) / 0.25) for a, b in zip(self.approach, self.approach[1:], strict=False)]
+        self.approach, self.durations = _approach(start, np.array([x0, c[1], 0.16]), np.array([x0, c[1], self.z_push]))
         self.phase = "approach"
         self.t_phase = 0.0
         self.p = self.approach[-1].copy()
@@ -199,8 +204,8 @@ class HiddenPushExpert(_OneHand):
         x0 = HIDDEN_CUBE_X_RANGE_M[0] - CUBE_HALF_M * 1.45 - PAD_OFFSET_M - 0.02
         self.x_feel_end = HIDDEN_CUBE_X_RANGE_M[1] - CUBE_HALF_M + 0.01  # beyond the farthest start's back face
         start = sim.ee_pose(self.hand)[:3, 3]
-        self.approach = [start, np.array([x0, HIDDEN_CUBE_Y_M, 0.16]), np.array([x0, HIDDEN_CUBE_Y_M, self.z_push])]
-        self.durations = [max(0.3, float(np.linalg.norm(b - a)) / 0.25) for a, b in zip(self.approach, self.approach[1:], strict=False)]
+        self.approach, self.durations = _approach(start, np.array([x0, HIDDEN_CUBE_Y_M, 0.16]),
+                                                  np.array([x0, HIDDEN_CUBE_Y_M, self.z_push]))
         self.phase, self.t_phase = "approach", 0.0
         self.p = self.approach[-1].copy()
         self.x_touch = float("nan")
@@ -238,12 +243,6 @@ class HiddenPushExpert(_OneHand):
         else:
             p, self.done = retreat_path(self.p, self.t_phase)
         return se3.make_pose(R_TOP_DOWN, p)
-
-
-def _approach(start: np.ndarray, above: np.ndarray, down: np.ndarray) -> tuple[list[np.ndarray], list[float]]:
-    """Waypoints start -> above -> down and their durations at 0.25 m/s (0.3 s at least each)."""
-    points = [start, above, down]
-    return points, [max(0.3, float(np.linalg.norm(b - a)) / 0.25) for a, b in zip(points, points[1:], strict=False)]
 
 
 class HandoverExpert:
