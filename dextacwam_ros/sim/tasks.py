@@ -28,6 +28,7 @@ import numpy as np
 
 from dextacwam_ros.core import se3
 from dextacwam_ros.recorder.scenario import CUBE_HALF_M, R_TOP_DOWN
+from dextacwam_ros.sim.config import SIM_TASKS
 from dextacwam_ros.sim.scene import (
     FINGER_RADIUS_M,
     FINGER_Y_M,
@@ -114,7 +115,7 @@ def make_task(task_name: str, hands: tuple[str, ...]) -> Task:
         return PushTask()
     if task_name == "handover":
         return HandoverTask(tuple(hands))
-    raise ValueError(f"unknown sim task {task_name!r} (push, push_hidden, handover)")
+    raise ValueError(f"unknown sim task {task_name!r} ({', '.join(SIM_TASKS)})")
 
 
 def _approach(start: np.ndarray, above: np.ndarray, down: np.ndarray) -> tuple[list[np.ndarray], list[float]]:
@@ -316,8 +317,8 @@ Expert = PushExpert | HiddenPushExpert | HandoverExpert
 
 def make_expert(task_name: str, sim: SimRobot, task: Task | None = None) -> Expert:
     """The scripted expert of a sim task (config.SIM_TASKS) from the sim's freshly reset state."""
-    if task_name not in ("push", "push_hidden", "handover"):
-        raise ValueError(f"no scripted expert for task {task_name!r} (push, push_hidden, handover)")
+    if task_name not in SIM_TASKS:
+        raise ValueError(f"no scripted expert for task {task_name!r} ({', '.join(SIM_TASKS)})")
     task = task or make_task(task_name, sim.lay.hands)
     if task_name in ("push_hidden", "handover") and sim.p.task != task_name:
         raise ValueError(f"{task_name}'s expert needs a sim built for it (SimParams.task={task_name!r}, got {sim.p.task!r})")
@@ -327,7 +328,7 @@ def make_expert(task_name: str, sim: SimRobot, task: Task | None = None) -> Expe
         return HiddenPushExpert(sim, task)
     if task_name == "handover" and isinstance(task, HandoverTask):
         return HandoverExpert(sim, task)
-    raise ValueError(f"no scripted expert for task {task_name!r} with {type(task).__name__} (push, push_hidden, handover)")
+    raise ValueError(f"no scripted expert for task {task_name!r} with {type(task).__name__} ({', '.join(SIM_TASKS)})")
 
 
 def run_task(sim: SimRobot, task: Task | None = None, act: bool = True, max_s: float = 8.0,
