@@ -7,9 +7,10 @@ one closed loop against the MuJoCo robot on the same seeds, with the scripted ex
 The recipe is a `dextacwam-train-recipe` file whose episodes come from the sim (`episodes.source: sim`), plus an
 `ablation:` section: `variants` maps a variant name to its model-config overrides (as in benchmarks/ablation.py,
 whose training step this reuses: every variant on the same episodes and dataset, with the recipe's budget and
-seeds), `closed_loop` gives the evaluation (task, episodes, seed, max_s, and optionally real_time_factor: below 1
-the whole stack runs on sim_node's simulated time, `--sim-time`, so that a model that is slow on this CPU gets the
-latency of a faster machine), and `stack_variants` runs a trained variant again with other `dextacwam-sim-eval`
+seeds), `closed_loop` gives the evaluation (task, episodes, seed, max_s, and optionally real_time_factor, one
+factor or a list of them: below 1 the whole stack runs on sim_node's simulated time, `--sim-time`, so that a model
+that is slow on this CPU gets the latency of a faster machine; every factor is a condition of its own, with its own
+table and verdicts, run into RUN/closed_loop/<name>@rtf<F>/, and 1 into RUN/closed_loop/<name>/), and `stack_variants` runs a trained variant again with other `dextacwam-sim-eval`
 flags (e.g. `--synchronous`, the authors' infer-then-play client, or `--switch-policy rtc`). Each trained variant,
 each stack variant and the expert then run `dextacwam-sim-eval` (every node of the stack, real DDS, sim_node judging
 the task) into RUN/closed_loop/<name>/. A variant's closed-loop report is reused while its checkpoint's content and
@@ -40,13 +41,44 @@ TARGET = ("full", "vision_only", 2.0)  # the issue's target: visuo-tactile succe
 log = logging.getLogger("benchmarks.sim_ablation")
 
 
+def real_time_factors(cl: dict[str, Any]) -> list[float]:
+    """The recipe's `closed_loop.real_time_factor`: one factor or a list of them (default 1, real time)."""
+    f = cl.get("real_time_factor", 1.0)
+    out = [float(x) for x in (f if isinstance(f, list) else [f])]
+    if not out or any(not 0.0 < x <= 1.0 for x in out):
+        raise SystemExit(f"closed_loop.real_time_factor must be a factor in (0, 1] or a list of them, got {f!r}")
+    return out
+
+
+def at_factor(cl: dict[str, Any], factor: float) -> dict[str, Any]:
+    """The closed-loop settings of one condition, as its cache key holds them (no factor key at real time)."""
+    out = {k: v for k, v in cl.items() if k != "real_time_factor"}
+    if factor != 1.0:
+        out["real_time_factor"] = factor
+    return out
+
+
+def sv_factors(sv: dict[str, Any], cl: dict[str, Any]) -> list[float]:
+    """The conditions a stack variant runs under: its own `real_time_factor` (one or a list), else all of them."""
+    own = real_time_factors(sv) if "real_time_factor" in sv else real_time_factors(cl)
+    extra = [f for f in own if f not in real_time_factors(cl)]
+    if extra:
+        raise SystemExit(f"stack variant {sv.get('variant')!r}: real_time_factor {extra} is not a closed_loop factor "
+                         f"{real_time_factors(cl)}")
+    return own
+
+
+def loop_dir(name: str, factor: float) -> str:
+    return name if factor == 1.0 else f"{name}@rtf{factor:g}"
+
+
 def closed_loop(name: str, checkpoint: Path | None, cl: dict[str, Any], run_dir: Path,
                 flags: list[str] | None = None) -> dict[str, Any]:
-    """dextacwam-sim-eval of one checkpoint (None: the scripted expert), reused when already run alike; `flags`:
-    further sim-eval arguments (a stack variant, e.g. ["--synchronous"])."""
+    """dextacwam-sim-eval of one checkpoint (None: the scripted expert) under one condition (`cl`: at_factor), reused
+    when already run alike; `flags`: further sim-eval arguments (a stack variant, e.g. ["--synchronous"])."""
     from dextacwam_ros.sim.evaluate import main as sim_eval
 
-    out = run_dir / "closed_loop" / name
+    out = run_dir / "closed_loop" / loop_dir(name, float(cl.get("real_time_factor", 1.0)))
     key = {"checkpoint_sha256": checkpoint_digest(checkpoint) if checkpoint else "expert", "closed_loop": cl}
     if flags:
         key["flags"] = list(flags)
@@ -120,6 +152,8 @@ def run(recipe_path: Path, run_dir: Path, variants: list[str] | None = None, sta
     if bad:
         raise SystemExit(f"{recipe_path}: stack_variants {bad} need `flags`, a non-empty list of sim-eval arguments")
     cl = {"max_s": 10.0, **ab["closed_loop"]}
+    for sv in stack_variants.values():
+        sv_factors(sv, cl)  # a bad factor stops the run before any training
     run_dir.mkdir(parents=True, exist_ok=True)
     t_all = time.perf_counter()
     e = recipe["episodes"]
@@ -127,54 +161,78 @@ def run(recipe_path: Path, run_dir: Path, variants: list[str] | None = None, sta
         "recipe": str(recipe_path), "model": recipe["model"], "task": e["task"], "closed_loop": cl,
         "train_seeds": f"{e['seed0']}..{e['seed0'] + e['count'] - 1}", "machine": platform.machine(),
     }
-    report["variants"], _ = train_variants(recipe, names, run_dir)
-    report["expert"] = closed_loop("expert", None, cl, run_dir)
-    for name, entry in report["variants"].items():
-        if entry["status"] == "trained":
-            entry.update(closed_loop(name, Path(entry["checkpoint"]), cl, run_dir))
-    # a trained checkpoint under another stack setting (the synchronous client, a switch policy): same seeds
-    report["stack_variants"] = {}
-    for name, sv in stack_variants.items():
-        entry = report["variants"].get(sv["variant"], {})
-        if entry.get("status") == "trained":
-            report["stack_variants"][name] = {"variant": sv["variant"], "flags": list(sv["flags"]), **closed_loop(
-                name, Path(entry["checkpoint"]), cl, run_dir, flags=sv["flags"])}
-    report["target"] = check_target(report["variants"])
-    report["target_async"] = check_async(report["variants"], report["stack_variants"])
+    trained, _ = train_variants(recipe, names, run_dir)
+    report["variants"] = trained
+    report["conditions"] = []
+    for factor in real_time_factors(cl):
+        c = at_factor(cl, factor)
+        cond: dict[str, Any] = {"real_time_factor": factor, "expert": closed_loop("expert", None, c, run_dir),
+                                "variants": {}, "stack_variants": {}}
+        for name, entry in trained.items():
+            cond["variants"][name] = dict(entry)
+            if entry["status"] == "trained":
+                cond["variants"][name].update(closed_loop(name, Path(entry["checkpoint"]), c, run_dir))
+        # a trained checkpoint under another stack setting (the synchronous client, a switch policy): same seeds
+        for name, sv in stack_variants.items():
+            entry = trained.get(sv["variant"], {})
+            if entry.get("status") == "trained" and factor in sv_factors(sv, cl):
+                cond["stack_variants"][name] = {"variant": sv["variant"], "flags": list(sv["flags"]), **closed_loop(
+                    name, Path(entry["checkpoint"]), c, run_dir, flags=sv["flags"])}
+        cond["target"] = check_target(cond["variants"])
+        cond["target_async"] = check_async(cond["variants"], cond["stack_variants"])
+        report["conditions"].append(cond)
     report["wall_s"] = round(time.perf_counter() - t_all, 1)
     (run_dir / "sim_ablation_report.json").write_text(json.dumps(report, indent=2))
     return report
 
 
+def conditions(rep: dict[str, Any]) -> list[dict[str, Any]]:
+    """The report's conditions (one per real-time factor); a report of one factor without them is one condition."""
+    if "conditions" in rep:
+        return rep["conditions"]
+    return [{"real_time_factor": float(rep["closed_loop"].get("real_time_factor", 1.0)), "expert": rep["expert"],
+             "variants": rep["variants"], "stack_variants": rep.get("stack_variants", {}), "target": rep["target"],
+             **({"target_async": rep["target_async"]} if "target_async" in rep else {})}]
+
+
+def condition_text(cond: dict[str, Any]) -> list[str]:
+    rtf = float(cond["real_time_factor"])
+    lines = [("### Real time (real_time_factor 1)" if rtf == 1.0 else
+              f"### Simulated time at {rtf:g} x real time (`--sim-time -p sim_node:real_time_factor:={rtf:g}`)"),
+             "", R.TABLE_HEAD, R.table_row("expert (scripted, no model)", cond["expert"]["summary"])]
+    for name, e in cond["variants"].items():
+        ov = json.dumps(e["overrides"]) if e["overrides"] else "none"
+        if "summary" not in e:
+            lines.append(f"| {name} (`{ov}`) | {e['status']}: {e.get('reason', '')} | | | | | | | | |")
+        else:
+            lines.append(R.table_row(f"{name} (`{ov}`)", e["summary"]))
+    for name, e in cond.get("stack_variants", {}).items():
+        lines.append(R.table_row(f"{name} ({e['variant']}, `{' '.join(e['flags'])}`)", e["summary"]))
+    lines += ["", f"Target (visuo-tactile success >= 2 x vision-only): {cond['target']}."]
+    if "target_async" in cond:
+        lines += ["", f"Target (asynchronous success >= synchronous): {cond['target_async']}."]
+    return lines + [""]
+
+
 def section_text(rep: dict[str, Any]) -> str:
     cl = rep["closed_loop"]
-    rtf = float(cl.get("real_time_factor", 1.0))
-    sim_time = f" --sim-time -p sim_node:real_time_factor:={rtf:g}" if rtf != 1.0 else ""
+    conds = conditions(rep)
+    factors = ", ".join(f"{c['real_time_factor']:g}" for c in conds)
     lines = [
         f"## Touch in the closed loop ({rep['task']})",
         "",
         (f"Generated by `python -m benchmarks.sim_ablation --recipe {rep['recipe']} --doc`: model `{rep['model']}`, "
          f"trained on the sim expert's `{rep['task']}` episodes (seeds {rep['train_seeds']}, `dextacwam-sim-record`'s "
          "format), the same recipe, budget and seeds for every variant; then `dextacwam-sim-eval --task "
-         f"{cl['task']} --episodes {cl['episodes']} --seed {cl['seed']} --max-s {cl['max_s']:g}{sim_time}` for each (the same sim "
-         f"seeds for every variant, every node of the stack, real DDS), {rep['machine']} CPU, "
-         f"{rep['wall_s'] / 60:.1f} min in all."),
+         f"{cl['task']} --episodes {cl['episodes']} --seed {cl['seed']} --max-s {cl['max_s']:g}` for each (the same sim "
+         f"seeds for every variant, every node of the stack, real DDS) at real-time factor {factors}, "
+         f"{rep['machine']} CPU, {rep['wall_s'] / 60:.1f} min in all (the part this invocation ran; reused runs "
+         "are not counted)."),
         "",
-        R.TABLE_HEAD,
-        R.table_row("expert (scripted, no model)", rep["expert"]["summary"]),
     ]
-    for name, e in rep["variants"].items():
-        ov = json.dumps(e["overrides"]) if e["overrides"] else "none"
-        if "summary" not in e:
-            lines.append(f"| {name} (`{ov}`) | {e['status']}: {e.get('reason', '')} | | | | | | | | |")
-        else:
-            lines.append(R.table_row(f"{name} (`{ov}`)", e["summary"]))
-    for name, e in rep.get("stack_variants", {}).items():
-        lines.append(R.table_row(f"{name} ({e['variant']}, `{' '.join(e['flags'])}`)", e["summary"]))
-    lines += ["", f"Target (visuo-tactile success >= 2 x vision-only): {rep['target']}."]
-    if "target_async" in rep:
-        lines += ["", f"Target (asynchronous success >= synchronous): {rep['target_async']}."]
-    return "\n".join(lines)
+    for cond in conds:
+        lines += condition_text(cond)
+    return "\n".join(lines).rstrip()
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -17,7 +17,10 @@ ablation:
   variants:
     full: {}                          # cameras and touch
     vision_only: {tactile_mode: none}  # cameras only, no stage 1
-  closed_loop: {task: push_hidden, episodes: 20, seed: 30000, max_s: 12.0}
+  # real time, and simulated time at 0.3 x (the latency of a machine about 3 x faster; every node on sim_node's /clock)
+  closed_loop: {task: push_hidden, episodes: 20, seed: 30000, max_s: 12.0, real_time_factor: [1.0, 0.3]}
   stack_variants:                      # a trained variant again, with other dextacwam-sim-eval flags
-    full_synchronous: {variant: full, flags: [--synchronous]}        # the authors' infer-then-play client
-    full_rtc: {variant: full, flags: [--switch-policy, rtc]}         # real-time chunking at chunk switches
+    # vision_only: the variant that succeeds at real time, so that the stack setting can make a difference;
+    # at real time, where its obs->chunk (about 0.34 s, 10 ticks) is a pause of the synchronous client per chunk
+    vision_only_synchronous: {variant: vision_only, flags: [--synchronous], real_time_factor: 1.0}  # the authors' infer-then-play client
+    vision_only_rtc: {variant: vision_only, flags: [--switch-policy, rtc], real_time_factor: 1.0}   # real-time chunking at chunk switches

@@ -38,3 +38,45 @@ def test_the_asynchronous_stack_must_succeed_at_least_as_often_as_the_synchronou
     rtc = {"full_rtc": {"variant": "full", "flags": ["--switch-policy", "rtc"], "summary": _summary(9, 20)}}
     assert check_async(variants, rtc).startswith("not measured")
     assert check_async({}, sync(1, 20)) == "full not measured"
+
+
+def test_each_real_time_factor_is_a_condition_with_its_own_cache_key_and_directory() -> None:
+    import pytest
+
+    from benchmarks.sim_ablation import at_factor, loop_dir, real_time_factors, sv_factors
+
+    cl = {"task": "push_hidden", "episodes": 20, "seed": 30000, "max_s": 12.0, "real_time_factor": [1.0, 0.3]}
+    assert real_time_factors(cl) == [1.0, 0.3]
+    assert real_time_factors({"real_time_factor": 0.5}) == [0.5] and real_time_factors({}) == [1.0]
+    # real time keeps the key and directory of a recipe that never named a factor, so its runs are reused
+    assert at_factor(cl, 1.0) == {"task": "push_hidden", "episodes": 20, "seed": 30000, "max_s": 12.0}
+    assert at_factor(cl, 0.3)["real_time_factor"] == 0.3
+    assert (loop_dir("full", 1.0), loop_dir("full", 0.3)) == ("full", "full@rtf0.3")
+    # a stack variant runs under every condition unless it names its own, which must be one of them
+    assert sv_factors({"variant": "full"}, cl) == [1.0, 0.3]
+    assert sv_factors({"variant": "full", "real_time_factor": 1.0}, cl) == [1.0]
+    with pytest.raises(SystemExit, match=r"real_time_factor \[0.5\] is not a closed_loop factor"):
+        sv_factors({"variant": "full", "real_time_factor": 0.5}, cl)
+    for bad in (0.0, 1.5, []):
+        with pytest.raises(SystemExit, match="real_time_factor must be"):
+            real_time_factors({"real_time_factor": bad})
+
+
+def test_the_doc_has_one_table_per_condition_and_reads_a_report_of_one_factor() -> None:
+    from benchmarks.sim_ablation import section_text
+
+    eps = [R.episode_from_counters(i, 30000 + i, {"sim_node": {"frames": 90, "first_command_frame": 3,
+                                                               "task_success_frame": 60 if i == 0 else -1}},
+                                   30.0, "timeout", 20.0) for i in range(3)]
+    s = {"summary": R.summarise(eps)}
+    head = {"recipe": "r.yaml", "model": "tiny_head", "task": "push_hidden", "train_seeds": "1..2", "machine": "x86_64",
+            "wall_s": 60.0, "closed_loop": {"task": "push_hidden", "episodes": 20, "seed": 30000, "max_s": 12.0}}
+    old = {**head, "expert": s, "variants": {"full": {"overrides": {}, "status": "trained", **s}}, "target": "T1"}
+    text = section_text(old)
+    assert text.count("### ") == 1 and "### Real time" in text and "T1" in text
+    new = {**head, "variants": {}, "conditions": [
+        {"real_time_factor": 1.0, "expert": s, "variants": {}, "stack_variants": {}, "target": "T1", "target_async": "A1"},
+        {"real_time_factor": 0.3, "expert": s, "variants": {}, "stack_variants": {}, "target": "T2", "target_async": "A2"}]}
+    text = section_text(new)
+    assert text.count("### ") == 2 and "real_time_factor:=0.3" in text
+    assert text.index("T1") < text.index("A1") < text.index("T2") < text.index("A2")
