@@ -203,7 +203,7 @@ def condition_text(cond: dict[str, Any]) -> list[str]:
     for name, e in cond["variants"].items():
         ov = json.dumps(e["overrides"]) if e["overrides"] else "none"
         if "summary" not in e:
-            lines.append(f"| {name} (`{ov}`) | {e['status']}: {e.get('reason', '')} | | | | | | | | |")
+            lines.append(f"| {name} (`{ov}`) | {e['status']}: {e.get('reason', '')} | | | | | | | | | | |")
         else:
             lines.append(R.table_row(f"{name} (`{ov}`)", e["summary"]))
     for name, e in cond.get("stack_variants", {}).items():

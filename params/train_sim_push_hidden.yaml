@@ -24,3 +24,7 @@ ablation:
     # at real time, where its obs->chunk (about 0.34 s, 10 ticks) is a pause of the synchronous client per chunk
     vision_only_synchronous: {variant: vision_only, flags: [--synchronous], real_time_factor: 1.0}  # the authors' infer-then-play client
     vision_only_rtc: {variant: vision_only, flags: [--switch-policy, rtc], real_time_factor: 1.0}   # real-time chunking at chunk switches
+    vision_only_naive: {variant: vision_only, flags: [--switch-policy, naive], real_time_factor: 1.0}  # switch at once, no blend
+    # the next inference only when the deadline needs it (no regular replan every 0.9 s): each chunk plays about
+    # 54 - margin - latency steps, as much of it as the synchronous client plays, without its pauses
+    vision_only_deadline: {variant: vision_only, flags: [-p, "inference_node:scheduler.max_replan_period_s:=0.0"], real_time_factor: 1.0}

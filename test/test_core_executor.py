@@ -421,3 +421,32 @@ def test_no_rollback_at_chunk_switches_when_chunks_agree() -> None:
     assert ex.counters["switches_in_blend"] >= 17  # a chunk every 15 ticks, a 20-tick blend: they overlap
     assert all(b >= a for a, b in zip(xs, xs[1:], strict=False))
     assert max(errs) <= v_m_s * P / 1e9 / 2 + 1e-9  # within half a step of "now"
+
+
+@pytest.mark.parametrize("policy", ["naive", "blend"])
+def test_a_switch_reports_how_far_the_chunks_disagree_and_the_command_jump(policy: str) -> None:
+    from dextacwam_ros.core.executor import switch_values
+
+    ex = ChunkExecutor(LAY, ExecutorParams(blend_steps=4, **LOOSE), switch_policy=policy)
+    old, new = moving_chunk(0, 1), moving_chunk(5 * P, 2, offset_m=0.04, rot_rad=0.2, q0=0.9)
+    ex.offer(old, identity_anchors(), 0)
+    first = ex.tick(0)
+    # the first chunk: nothing was commanded before it, so there is neither a gap nor a jump to measure
+    assert first.switch is not None and first.switch.source == "frozen"
+    assert first.switch.gap is None and first.switch.jump is None and switch_values(first.switch) == {}
+    assert all(ex.tick(k * P).switch is None for k in range(1, 10))
+    ex.offer(new, identity_anchors(), 9 * P + 1)
+    c = ex.tick(10 * P)
+    r = c.switch
+    assert r is not None and r.source == "playing"
+    # gap: the old chunk's step 10 against the new chunk's step 5 (x 0.02 vs 0.05, yaw 0.02 vs 0.21, q 0.51 vs 0.905)
+    assert (r.gap.pos_m, r.gap.rot_rad, r.gap.hand_rad) == pytest.approx((0.03, 0.19, 0.395), abs=1e-9)
+    # jump: this tick's command against the last one (the old chunk's step 9: x 0.018, yaw 0.018, q 0.509)
+    if policy == "naive":
+        assert (r.jump.pos_m, r.jump.rot_rad, r.jump.hand_rad) == pytest.approx((0.032, 0.192, 0.396), abs=1e-9)
+    else:  # a quarter of the way into the blend
+        assert r.jump.pos_m == pytest.approx(0.75 * 0.02 + 0.25 * 0.05 - 0.018, abs=1e-9)
+        assert r.jump.pos_m < 0.35 * 0.032
+    assert r.jump.pos_m == pytest.approx(float(np.linalg.norm(c.T_left[:3, 3] - np.array([0.018, 0.0, 0.0]))), abs=1e-9)
+    assert set(switch_values(r)) == {f"switch.{a}_{b}" for a in ("gap", "jump") for b in ("pos_m", "rot_rad", "hand_rad")}
+    assert ex.tick(11 * P).switch is None

@@ -80,3 +80,19 @@ def test_the_doc_has_one_table_per_condition_and_reads_a_report_of_one_factor() 
     text = section_text(new)
     assert text.count("### ") == 2 and "real_time_factor:=0.3" in text
     assert text.index("T1") < text.index("A1") < text.index("T2") < text.index("A2")
+
+
+def test_switch_series_are_read_from_the_executor_and_pooled_exactly() -> None:
+    def ep(i: int, count: int, mean: float, mx: float) -> R.Episode:
+        ex = {f"switch.jump_pos_m.{k}": f"{v:.3f}" for k, v in (("count", count), ("mean", mean), ("max", mx))}
+        return R.episode_from_counters(i, i, {"executor_node": ex, "sim_node": {"frames": 30}}, 30.0, "timeout", 1.0)
+
+    a, b = ep(0, 2, 0.010, 0.015), ep(1, 6, 0.002, 0.004)
+    assert a.switch == {"jump_pos_m": {"count": 2, "mean": 0.01, "max": 0.015}}
+    pooled = R.summarise([a, b])["switch"]
+    assert pooled == {"jump_pos_m": {"count": 8, "mean": 0.004, "max": 0.015}}  # (2 x 0.010 + 6 x 0.002) / 8
+    # an executor that reported no switch (or a report from before the series): no entry, "n/a" in the table
+    none = R.episode_from_counters(2, 2, {"executor_node": {}}, 30.0, "timeout", 1.0)
+    assert none.switch == {} and R.summarise([none])["switch"] == {}
+    assert R.table_row("x", R.summarise([none])).endswith("| n/a | n/a |")
+    assert "| 4.0 (15) | n/a |" in R.table_row("x", R.summarise([a, b]))

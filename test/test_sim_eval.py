@@ -56,6 +56,11 @@ def test_an_expert_push_through_the_stack_succeeds_and_is_reported(tmp_path: Pat
     assert ep["chunks"] >= 1 and ep["commands"] >= 1  # the expert's chunks went through the executor
     assert ep["goal_error_m"] is not None and ep["goal_error_m"] <= 0.02
     _finite_counts(ep)
+    # the executor's switch series reached the report: the expert's chunks are one plan, so they agree at a switch
+    jump, gap = ep["switch"]["jump_pos_m"], ep["switch"]["gap_pos_m"]
+    assert 1 <= gap["count"] <= ep["chunks"] - 1 and jump["count"] == gap["count"], ep["switch"]
+    assert 0.0 <= gap["mean"] <= gap["max"] < 0.01 and jump["max"] < 0.02, ep["switch"]
+    assert s["switch"]["jump_pos_m"]["count"] == jump["count"]
     assert (out / "contact_sheet.png").stat().st_size > 0
     assert (out / "episodes" / "ep_00007" / "frames.npz").is_file()
 

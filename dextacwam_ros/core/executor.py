@@ -127,6 +127,48 @@ class Rejected:
 
 
 @dataclass(frozen=True)
+class SwitchSize:
+    """How far apart two commands are: the largest over the hands of the translation (m) and of the rotation angle
+    (rad), and the largest hand-joint difference (rad)."""
+
+    pos_m: float
+    rot_rad: float
+    hand_rad: float
+
+
+@dataclass(frozen=True)
+class SwitchReport:
+    """A chunk switch on this tick. gap: where the command was going (the old chunk's step for now, or the blend
+    under way) against the new chunk's matched step, i.e. how much consecutive chunks disagree (what rtc guides
+    away); jump: this tick's command (after any blend, before the per-tick clamps) against the previous tick's,
+    i.e. the discontinuity the robot is asked for. Either is None when there was nothing to compare (the first
+    chunk from a measured pose has no gap source that a chunk planned, and no previous command)."""
+
+    source: str  # "playing", "blend" or "frozen" (_switch_source)
+    gap: SwitchSize | None
+    jump: SwitchSize | None
+
+
+def switch_values(report: SwitchReport | None) -> dict[str, float]:
+    """The latency-topic series of a switch (none without one): switch.{gap,jump}_{pos_m,rot_rad,hand_rad}."""
+    out: dict[str, float] = {}
+    if report is not None:
+        for name, size in (("gap", report.gap), ("jump", report.jump)):
+            if size is not None:
+                out |= {f"switch.{name}_pos_m": size.pos_m, f"switch.{name}_rot_rad": size.rot_rad,
+                        f"switch.{name}_hand_rad": size.hand_rad}
+    return out
+
+
+def switch_size(a_T: Array, a_q: Array, b_T: Array, b_q: Array) -> SwitchSize:
+    """SwitchSize between two commands (poses [n_hands, 4, 4], hand joints [n])."""
+    pos = max(float(np.linalg.norm(a_T[h, :3, 3] - b_T[h, :3, 3])) for h in range(a_T.shape[0]))
+    rot = max(float(np.linalg.norm(se3.so3_log(a_T[h, :3, :3] @ b_T[h, :3, :3].T))) for h in range(a_T.shape[0]))
+    hand = float(np.max(np.abs(a_q - b_q))) if a_q.size else 0.0
+    return SwitchSize(pos, rot, hand)
+
+
+@dataclass(frozen=True)
 class Command:
     """The executor's output for one tick; poses/joints are None only when status is NOT_READY."""
 
@@ -139,6 +181,7 @@ class Command:
     skipped_steps: int  # steps skipped on this tick (latency matching at a switch, or late ticks)
     clamped: bool
     blend_alpha: float  # 1.0 unless BLENDING
+    switch: SwitchReport | None = None  # set on the tick of a chunk switch
 
     @property
     def has_command(self) -> bool:
@@ -336,13 +379,17 @@ class ChunkExecutor:
 
         skipped = 0
         k = chosen.step(now_ns, self.period_ns)
+        switched: tuple[str, SwitchSize | None] | None = None
         if chosen is not self._playing:
             c["chunk_switches"] += 1
             skipped = max(0, k)
             c["skipped_steps_latency"] += skipped
             src, kind = self._switch_source(now_ns)
             c["switches_in_blend"] += kind == "blend"
-            self._blend = self._offset_blend(src, chosen.at(k)) if self._blends_from(kind) else None
+            new = chosen.at(k)
+            gap = switch_size(src.T, src.q, new.T, new.q) if src is not None and kind != "frozen" else None
+            switched = (kind, gap)
+            self._blend = self._offset_blend(src, new) if self._blends_from(kind) else None
             c["blends" if self._blend is not None else "switches_unblended"] += 1
             self._playing = chosen
         else:
@@ -368,10 +415,15 @@ class ChunkExecutor:
             else:
                 status = ExecStatus.BLENDING
 
+        report = None
+        if switched is not None:
+            prev = self._last_out
+            jump = switch_size(want.T, want.q, prev.T, prev.q) if prev is not None else None
+            report = SwitchReport(switched[0], switched[1], jump)
         out, clamped = self._clamp(want)
         self._last_out = out
         self._ever_played = True
-        return self._command(now_ns, status, out, chosen.chunk.chunk_id, k, skipped, clamped, alpha)
+        return self._command(now_ns, status, out, chosen.chunk.chunk_id, k, skipped, clamped, alpha, report)
 
     def _switch_source(self, now_ns: int) -> tuple[_Out | None, str]:
         """Where the command was going at a switch: ("playing") the old chunk's step for now, ("blend") the
@@ -447,7 +499,7 @@ class ChunkExecutor:
         return self._command(now_ns, ExecStatus.HOLDING_NO_CHUNK, seed, None, None, 0, False, 1.0)
 
     def _command(self, now_ns: int, status: ExecStatus, out: _Out, chunk_id: int | None, step: int | None,
-                 skipped: int, clamped: bool, alpha: float) -> Command:
+                 skipped: int, clamped: bool, alpha: float, switch: SwitchReport | None = None) -> Command:
         return Command(
             t_ns=now_ns,
             status=status,
@@ -458,6 +510,7 @@ class ChunkExecutor:
             skipped_steps=int(skipped),
             clamped=bool(clamped),
             blend_alpha=float(alpha),
+            switch=switch,
         )
 
     # --- reporting ---------------------------------------------------------------------------

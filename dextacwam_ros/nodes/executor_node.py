@@ -24,7 +24,7 @@ from dextacwam_ros.core import realtime
 from dextacwam_ros.core.chunk import Chunk
 from dextacwam_ros.core.chunk_intake import ChunkPairer, ExecutorNodeParams, FirstCommandLatency, HoldHealth
 from dextacwam_ros.core.errors import InputError
-from dextacwam_ros.core.executor import ChunkExecutor, ExecStatus, ExecutorParams, Rejected
+from dextacwam_ros.core.executor import ChunkExecutor, ExecStatus, ExecutorParams, Rejected, switch_values
 from dextacwam_ros.core.pose_history import PoseHistory
 from dextacwam_ros.core.rtc import SwitchParams
 from dextacwam_ros.core.timing import PeriodicSchedule
@@ -196,6 +196,8 @@ class ExecutorNode(StackNode):
         if first is not None:
             self.latency.record("chunk_to_first_command_ms", first[0])
             self.latency.record("obs_to_command_ms", first[1])
+        for name, value in switch_values(cmd.switch).items():
+            self.latency.record(name, value)
         self.set_health("executor", *self.hold.status(cmd.status, cmd.chunk_id, t_tick))
 
     def extra_latency_values(self) -> dict[str, Any]:

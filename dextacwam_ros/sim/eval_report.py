@@ -99,6 +99,8 @@ class Episode:
     chunks: int                          # chunks the executor accepted
     sim: dict[str, int] = field(default_factory=dict)         # the sim's counters (refusals, clamps, blow-ups, late frames)
     drops_by_node: dict[str, dict[str, int]] = field(default_factory=dict)
+    # the executor's chunk switches (core.executor.SwitchReport): {gap|jump_pos_m|rot_rad|hand_rad: {count, mean, max}}
+    switch: dict[str, dict[str, float]] = field(default_factory=dict)
     wall_s: float = 0.0
     note: str = ""
 
@@ -108,6 +110,35 @@ class Episode:
 
 SIM_COUNTERS = ("frames", "late_frames", "refused_workspace", "refused_nonfinite", "refused_unknown", "hand_clamped",
                 "blowup_resets")
+
+
+SWITCH_SERIES = tuple(f"{a}_{b}" for a in ("jump", "gap") for b in ("pos_m", "rot_rad", "hand_rad"))
+
+
+def switch_stats(nodes: Mapping[str, Mapping[str, Any]]) -> dict[str, dict[str, float]]:
+    """The executor's switch series (switch.<name>.count/mean/max on /dextacwam/latency) that it reported."""
+    ex = nodes.get("executor_node", {})
+    out: dict[str, dict[str, float]] = {}
+    for name in SWITCH_SERIES:
+        try:
+            n, mean, mx = (float(ex[f"switch.{name}.{k}"]) for k in ("count", "mean", "max"))
+        except (KeyError, TypeError, ValueError):
+            continue
+        if n > 0 and math.isfinite(mean) and math.isfinite(mx):
+            out[name] = {"count": int(n), "mean": mean, "max": mx}
+    return out
+
+
+def pooled_switch(episodes: Sequence[Episode]) -> dict[str, dict[str, float | int]]:
+    """Each switch series over all episodes: count, mean (count-weighted, exact) and max."""
+    out: dict[str, dict[str, float | int]] = {}
+    for name in SWITCH_SERIES:
+        parts = [e.switch[name] for e in episodes if name in e.switch]
+        n = sum(int(x["count"]) for x in parts)
+        if n:
+            out[name] = {"count": n, "mean": round(sum(x["mean"] * x["count"] for x in parts) / n, 5),
+                         "max": round(max(x["max"] for x in parts), 5)}
+    return out
 
 
 def episode_from_counters(index: int, seed: int, nodes: Mapping[str, Mapping[str, Any]], rate_hz: float, status: str,
@@ -142,7 +173,7 @@ def episode_from_counters(index: int, seed: int, nodes: Mapping[str, Mapping[str
         commands=counter(nodes, "executor_node", "executor.ticks") - counter(nodes, "executor_node", "executor.ticks_before_first_chunk"),
         chunks=counter(nodes, "executor_node", "chunks_accepted"),
         sim={k: counter(nodes, "sim_node", k) for k in SIM_COUNTERS},
-        drops_by_node=drops, wall_s=round(wall_s, 1), note=note)
+        drops_by_node=drops, switch=switch_stats(nodes), wall_s=round(wall_s, 1), note=note)
 
 
 def _stats(xs: Sequence[float]) -> dict[str, float | int | None]:
@@ -174,6 +205,7 @@ def summarise(episodes: Sequence[Episode]) -> dict[str, Any]:
         "idle_ticks_warmup": total("idle_ticks_warmup"), "commands": total("commands"), "chunks": total("chunks"),
         "sim_refused_workspace": {"total": sum(e.sim.get("refused_workspace", 0) for e in episodes)},
         "sim_late_frames": {"total": sum(e.sim.get("late_frames", 0) for e in episodes)},
+        "switch": pooled_switch(episodes),
     }
 
 
@@ -249,13 +281,19 @@ def table_row(name: str, s: Mapping[str, Any]) -> str:
         v = s[name_]
         return f"{v['total']} ({_fmt(v['per_episode_mean'])})"
 
+    def sw(name_: str) -> str:  # mm: mean (max) over every switch; n/a in a report written before the series
+        v = s.get("switch", {}).get(name_)
+        return f"{1000 * v['mean']:.1f} ({1000 * v['max']:.0f})" if v else "n/a"
+
     return (f"| {name} | {rate} | {ci} | {t} | {_fmt(s['goal_error_m']['median'])} | {c('drops')} | {c('clamped_ticks')} | "
-            f"{c('idle_ticks')} | {c('chunks')} | {s['sim_refused_workspace']['total']} |")
+            f"{c('idle_ticks')} | {c('chunks')} | {s['sim_refused_workspace']['total']} | {sw('jump_pos_m')} | "
+            f"{sw('gap_pos_m')} |")
 
 
 TABLE_HEAD = ("| variant | success | 95 % CI (Wilson) | time to success, s: median (range) | goal error, m (median) | "
-              "drops: total (per episode) | clamped ticks | idle ticks | chunks accepted | EE targets refused by the sim |\n"
-              "|---|---|---|---|---|---|---|---|---|---|")
+              "drops: total (per episode) | clamped ticks | idle ticks | chunks accepted | EE targets refused by the sim | "
+              "command jump at a switch, mm: mean (max) | chunk gap at a switch, mm: mean (max) |\n"
+              "|---|---|---|---|---|---|---|---|---|---|---|---|")
 
 
 def markdown_summary(report: Mapping[str, Any]) -> str:
