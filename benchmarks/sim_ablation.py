@@ -10,8 +10,10 @@ whose training step this reuses: every variant on the same episodes and dataset,
 seeds), `closed_loop` gives the evaluation (task, episodes, seed, max_s, and optionally real_time_factor, one
 factor or a list of them: below 1 the whole stack runs on sim_node's simulated time, `--sim-time`, so that a model
 that is slow on this CPU gets the latency of a faster machine; every factor is a condition of its own, with its own
-table and verdicts, run into RUN/closed_loop/<name>@rtf<F>/, and 1 into RUN/closed_loop/<name>/), and `stack_variants` runs a trained variant again with other `dextacwam-sim-eval`
-flags (e.g. `--synchronous`, the authors' infer-then-play client, or `--switch-policy rtc`). Each trained variant,
+table and verdicts, run into RUN/closed_loop/<name>@rtf<F>/, and 1 into RUN/closed_loop/<name>/), and
+`stack_variants` runs a trained variant again with other `dextacwam-sim-eval` flags (e.g. `--synchronous`, the
+authors' infer-then-play client, or `--switch-policy rtc`; `real_time_factor` restricts one to some of the
+factors). Each trained variant,
 each stack variant and the expert then run `dextacwam-sim-eval` (every node of the stack, real DDS, sim_node judging
 the task) into RUN/closed_loop/<name>/. A variant's closed-loop report is reused while its checkpoint's content and
 the settings are unchanged (RUN/closed_loop/<variant>/ablation_key.json), so a rerun after an interruption redoes
