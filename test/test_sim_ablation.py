@@ -95,4 +95,4 @@ def test_switch_series_are_read_from_the_executor_and_pooled_exactly() -> None:
     none = R.episode_from_counters(2, 2, {"executor_node": {}}, 30.0, "timeout", 1.0)
     assert none.switch == {} and R.summarise([none])["switch"] == {}
     assert R.table_row("x", R.summarise([none])).endswith("| n/a | n/a |")
-    assert "| 4.0 (15) | n/a |" in R.table_row("x", R.summarise([a, b]))
+    assert "| 4 (15) | n/a |" in R.table_row("x", R.summarise([a, b]))

@@ -282,8 +282,8 @@ def table_row(name: str, s: Mapping[str, Any]) -> str:
         return f"{v['total']} ({_fmt(v['per_episode_mean'])})"
 
     def sw(name_: str) -> str:  # mm: mean (max) over every switch; n/a in a report written before the series
-        v = s.get("switch", {}).get(name_)
-        return f"{1000 * v['mean']:.1f} ({1000 * v['max']:.0f})" if v else "n/a"
+        v = s.get("switch", {}).get(name_)  # whole mm: the latency topic carries 3 decimals of metres
+        return f"{1000 * v['mean']:.0f} ({1000 * v['max']:.0f})" if v else "n/a"
 
     return (f"| {name} | {rate} | {ci} | {t} | {_fmt(s['goal_error_m']['median'])} | {c('drops')} | {c('clamped_ticks')} | "
             f"{c('idle_ticks')} | {c('chunks')} | {s['sim_refused_workspace']['total']} | {sw('jump_pos_m')} | "
