@@ -116,3 +116,51 @@ def test_wilson_interval_and_drop_counters() -> None:
                                       "sim_node": {"refused.left_ee_target": 5}}
     assert R.episode_seeds(100, 3) == [100, 101, 102]
     assert R.pick_frames([-0.3, 0.0, 0.4, 1.0, 1.6, 2.0], 2.0, 3) == [1, 3, 5]
+
+
+def test_ingestion_missing_names_each_silent_ingestion_node() -> None:
+    started = ["camera_node", "tactile_node", "executor_node"]
+    ok = {"camera_node": {"head.published": "12.000"}, "tactile_node": {"left.published": "3.000", "right.published": "3"}}
+    assert R.ingestion_missing(ok, started, ["left", "right"]) == []
+    assert R.ingestion_missing({}, started, ["left", "right"]) == [
+        "camera_node published no frame (no latency report from it)",
+        "tactile_node published no left stack (no latency report from it)",
+        "tactile_node published no right stack (no latency report from it)"]
+    half = {"camera_node": {"head.published": "0.000", "head.received": "5"}, "tactile_node": {"left.published": "2"}}
+    assert R.ingestion_missing(half, started, ["left", "right"]) == ["camera_node published no frame",
+                                                                    "tactile_node published no right stack"]
+    # a vision-only stack has no tactile node to wait for
+    assert R.ingestion_missing({"camera_node": {"head.published": "1"}}, ["camera_node"], ["left", "right"]) == []
+
+
+def test_an_episode_whose_stack_did_not_come_up_is_run_again_and_counted(tmp_path: Path, monkeypatch) -> None:
+    """The evaluator's bookkeeping around run_episode (the stack itself is exercised by the tests above): an
+    ingestion failure is retried on a fresh stack, up to --ingest-retries times, and counted, never scored as the
+    policy's failure; any other error is kept as it is."""
+    from dextacwam_ros.sim import evaluate as E
+
+    calls: list[int] = []
+    script = {30: ["ingestion", "success"], 31: ["ingestion", "ingestion", "ingestion"], 32: ["crash"]}
+
+    def fake(a, camera, index, seed, ep_dir):
+        k = sum(1 for s in calls if s == seed)
+        calls.append(seed)
+        (ep_dir / "logs").mkdir(exist_ok=True)
+        kind = script[seed][k]
+        status, note = {"ingestion": ("error", f"{R.INGESTION_FAILED}: tactile_node published no left stack"),
+                        "success": ("timeout", ""), "crash": ("error", "executor_node exited with -11")}[kind]
+        frames = {"sim_node": {"frames": 60, "first_command_frame": 3, "task_success_frame": 30 if kind == "success" else -1}}
+        return R.episode_from_counters(index, seed, frames, 30.0, status, 1.0, note), []
+
+    monkeypatch.setattr(E, "run_episode", fake)
+    out = tmp_path / "retry"
+    E.main(["--checkpoint", "none", "--episodes", "3", "--seed", "30", "--out", str(out), "--camera", "head",
+            "--ingest-retries", "2"])
+    report = json.loads((out / "report.json").read_text())
+    eps = {e["seed"]: e for e in report["episodes"]}
+    assert calls == [30, 30, 31, 31, 31, 32]
+    assert eps[30]["status"] == "success" and eps[30]["restarts"] == 1 and "restart 1: ingestion" in eps[30]["note"]
+    assert eps[31]["status"] == "error" and eps[31]["restarts"] == 2  # retries spent: the error stands
+    assert eps[32]["status"] == "error" and eps[32]["restarts"] == 0 and eps[32]["note"].startswith("executor_node")
+    assert report["summary"]["stack_restarts"] == 3 and report["summary"]["successes"] == 1
+    assert (out / "episodes" / "ep_00030" / "logs_restart1").is_dir()

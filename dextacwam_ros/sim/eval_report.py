@@ -11,7 +11,7 @@ episode ended, so they cover the episode's whole stack run, the time before the 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -55,6 +55,25 @@ def _int(v: Any) -> int | None:
     except (TypeError, ValueError):
         return None
     return int(round(f)) if math.isfinite(f) else None
+
+
+INGESTION_FAILED = "ingestion"  # the EpisodeError prefix of a stack whose ingestion never published (a restart)
+
+
+def ingestion_missing(nodes: Mapping[str, Mapping[str, Any]], started: Collection[str], hands: Sequence[str]) -> list[str]:
+    """What the stack's ingestion nodes (of those `started`) have not published yet, from their latency values: the
+    camera node no frame of any camera (`<camera>.published`), the tactile node no stack of some hand
+    (`<hand>.published`). Empty once everything the policy needs flows; a node with no report at all is named so."""
+    out = []
+    if "camera_node" in started:
+        cam = nodes.get("camera_node", {})
+        if not any(k.endswith(".published") and (_int(v) or 0) > 0 for k, v in cam.items()):
+            out.append("camera_node published no frame" + ("" if cam else " (no latency report from it)"))
+    if "tactile_node" in started:
+        tac = nodes.get("tactile_node", {})
+        out += [f"tactile_node published no {h} stack" + ("" if tac else " (no latency report from it)")
+                for h in hands if (_int(tac.get(f"{h}.published")) or 0) <= 0]
+    return out
 
 
 def counter(nodes: Mapping[str, Mapping[str, Any]], node: str, key: str, default: int = 0) -> int:
@@ -103,6 +122,9 @@ class Episode:
     switch: dict[str, dict[str, float]] = field(default_factory=dict)
     wall_s: float = 0.0
     note: str = ""
+    # fresh stacks started again for this episode because an ingestion node published nothing (ingestion_missing):
+    # a stack that did not come up, not the policy's doing; the earlier attempts' notes are in `note`
+    restarts: int = 0
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -206,6 +228,7 @@ def summarise(episodes: Sequence[Episode]) -> dict[str, Any]:
         "sim_refused_workspace": {"total": sum(e.sim.get("refused_workspace", 0) for e in episodes)},
         "sim_late_frames": {"total": sum(e.sim.get("late_frames", 0) for e in episodes)},
         "switch": pooled_switch(episodes),
+        "stack_restarts": sum(e.restarts for e in episodes),
     }
 
 

@@ -9,7 +9,11 @@ Every episode runs the whole stack as `dextacwam-stack --sim` does (dextacwam_ro
 over real DDS, the same params file, the same per-node overrides; `--synchronous` is the bring-up's), started
 fresh for the episode and stopped after it: nothing of one episode (the executor's last chunk and hold, the
 inference node's memory frames, the tactile health) reaches the next. Episode i uses sim seed S + i. Once the
-inference node reports ready, sim_node starts with the episode's seed and the task; the episode ends at the
+inference node reports ready, sim_node starts with the episode's seed and the task. Before the episode counts, the
+camera node and (with touch) the tactile node must have published what the sim sends them (`--ingest-timeout`); a
+stack whose ingestion stays silent did not come up (a DDS participant that never matched the sim's publishers),
+so the episode is run again on a fresh stack, at most `--ingest-retries` times, and the restarts are counted
+(`restarts`, `summary.stack_restarts`) instead of scoring the policy for data it never saw. The episode ends at the
 first frame sim_node judges a success, or `--max-s` simulated seconds after its first command, or (no command)
 `--start-timeout` wall seconds after the sim started.
 
@@ -299,6 +303,16 @@ def run_episode(a: argparse.Namespace, camera: str, index: int, seed: int, ep_di
         b.start("sim_node", bringup.sim_params(seed, a.task))
         t_sim = time.monotonic()
         wait(lambda: probe.common_pose() is not None and probe.sim_value("frames") > 0, a.start_timeout, "sim_node publishing")
+        # every ingestion node passes the sim's data on: a participant that never matched the sim's publishers (seen
+        # about once in 20 fresh stacks here) would otherwise be an episode the policy never saw, scored as its failure
+        t_ing = time.monotonic()
+        while missing := R.ingestion_missing(probe.values(), names, lay.hands):
+            if (why := dead()):
+                raise EpisodeError(f"ingestion: {why}")
+            if time.monotonic() - t_ing > a.ingest_timeout:
+                raise EpisodeError(f"{R.INGESTION_FAILED}: {'; '.join(missing)} {a.ingest_timeout:.0f} s after the "
+                                   "sim started publishing")
+            time.sleep(0.05)
         if a.expert:
             t_start, hold = probe.common_pose()  # type: ignore[misc]
             cube = seeded_cube_start(seed, lay, a.task)
@@ -400,6 +414,16 @@ def evaluate(a: argparse.Namespace) -> dict[str, Any]:
             ep_dir = out / "episodes" / f"ep_{seed:05d}"
             ep_dir.mkdir(parents=True, exist_ok=True)
             ep, frames = run_episode(a, camera, i, seed, ep_dir)
+            failed: list[str] = []
+            while ep.status == "error" and ep.note.startswith(R.INGESTION_FAILED) and len(failed) < a.ingest_retries:
+                failed.append(ep.note)
+                (ep_dir / "logs").rename(ep_dir / f"logs_restart{len(failed)}")  # the failed stack's logs stay
+                print(f"[sim-eval] {variant} episode {i + 1}/{len(seeds)} seed {seed}: the stack did not come up "
+                      f"({ep.note[:200]}); a fresh stack for the same seed", flush=True)
+                ep, frames = run_episode(a, camera, i, seed, ep_dir)
+            if failed:
+                ep.restarts = len(failed)
+                ep.note = "; ".join(x for x in [ep.note, *(f"restart {k + 1}: {n}" for k, n in enumerate(failed))] if x)
             episodes.append(ep)
             picked = R.pick_frames([t for t, _ in frames], ep.duration_s, SHEET_FRAMES)
             sel = [frames[j] for j in picked]
@@ -504,6 +528,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--start-timeout", type=float, default=90.0,
                     help="wall seconds for the stack to come up, the sim to publish and the first command to reach it")
     ap.add_argument("--ready-timeout", type=float, default=180.0, help="wall seconds for the inference node to be ready")
+    ap.add_argument("--ingest-timeout", type=float, default=30.0,
+                    help="wall seconds after the sim starts publishing for the camera and tactile nodes to publish")
+    ap.add_argument("--ingest-retries", type=int, default=1,
+                    help="fresh stacks for an episode whose ingestion published nothing (counted as restarts)")
     ap.add_argument("--params", type=Path, default=params_dir() / "stack.yaml", help="ROS 2 params file for every node")
     ap.add_argument("--camera", default="", help="camera for the contact sheet (default: the layout's first)")
     ap.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: the environment's, else one per process)")
