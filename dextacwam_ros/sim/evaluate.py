@@ -308,7 +308,7 @@ def run_episode(a: argparse.Namespace, camera: str, index: int, seed: int, ep_di
         t_ing = time.monotonic()
         while missing := R.ingestion_missing(probe.values(), names, lay.hands):
             if (why := dead()):
-                raise EpisodeError(f"ingestion: {why}")
+                raise EpisodeError(f"waiting for the ingestion nodes: {why}")  # a crash: an error, not restarted
             if time.monotonic() - t_ing > a.ingest_timeout:
                 raise EpisodeError(f"{R.INGESTION_FAILED}: {'; '.join(missing)} {a.ingest_timeout:.0f} s after the "
                                    "sim started publishing")
