@@ -197,6 +197,13 @@ def conditions(rep: dict[str, Any]) -> list[dict[str, Any]]:
              **({"target_async": rep["target_async"]} if "target_async" in rep else {})}]
 
 
+def loop_wall_s(conds: list[dict[str, Any]]) -> float:
+    """Wall seconds of every closed-loop run of the report (each run's own figure, reused runs included)."""
+    runs = [c["expert"] for c in conds] + [e for c in conds for e in c["variants"].values()]
+    runs += [e for c in conds for e in c.get("stack_variants", {}).values()]
+    return float(sum(e.get("wall_s") or 0.0 for e in runs))
+
+
 def condition_text(cond: dict[str, Any]) -> list[str]:
     rtf = float(cond["real_time_factor"])
     lines = [("### Real time (real_time_factor 1)" if rtf == 1.0 else
@@ -228,8 +235,7 @@ def section_text(rep: dict[str, Any]) -> str:
          "format), the same recipe, budget and seeds for every variant; then `dextacwam-sim-eval --task "
          f"{cl['task']} --episodes {cl['episodes']} --seed {cl['seed']} --max-s {cl['max_s']:g}` for each (the same sim "
          f"seeds for every variant, every node of the stack, real DDS) at real-time factor {factors}, "
-         f"{rep['machine']} CPU, {rep['wall_s'] / 60:.1f} min in all (the part this invocation ran; reused runs "
-         "are not counted)."),
+         f"{rep['machine']} CPU; the closed-loop runs took {loop_wall_s(conds) / 60:.0f} min of wall time in all."),
         "",
     ]
     for cond in conds:
