@@ -26,7 +26,12 @@ def _run(tmp, rate: float, *extra: str) -> dict:
     cmd = [sys.executable, "-m", "dextacwam_ros.bringup", "--bag", str(DEMO_BAG), "--sim-time", "--rate", f"{rate:g}",
            "--report", str(rep), "--log-dir", str(tmp / f"logs_{rate:g}"), "--domain-id", os.environ["ROS_DOMAIN_ID"], *extra]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=400)
-    assert r.returncode == 0 and rep.exists(), r.stdout[-3000:] + r.stderr[-2000:]
+    # the bring-up's own lines first (which process died or exited uncleanly, with its log tail): the report it prints
+    # last would otherwise push them out of the message
+    marks = [r.stdout.rfind("\n", 0, i) + 1 for i in (r.stdout.find("died (exit"), r.stdout.find("[bringup] stopped"))
+             if i >= 0]
+    own = r.stdout[min(marks):][:4000] if marks else ""
+    assert r.returncode == 0 and rep.exists(), own + "\n...\n" + r.stdout[-1500:] + r.stderr[-2000:]
     return json.loads(rep.read_text())
 
 
