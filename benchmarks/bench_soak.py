@@ -435,6 +435,15 @@ def render(a: argparse.Namespace, r: dict, alone: dict[str, list[float]], figs: 
     return "\n".join([*lines, "", *(f"![{title}]({rel})" for rel, title in figs.items())]) + "\n"
 
 
+def invalid_run(report: dict[str, Any]) -> str | None:
+    """Why a soak's figures describe no stack at all, or None: a run whose executor published no hand command (a
+    node that never matched its peers' publishers, seen once: the executor logged "no measured pose yet" for the
+    whole 600 s) would pass every counter check with 0 = 0."""
+    if not report.get("run", {}).get("commands"):
+        return "the executor published no hand command"
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--duration", type=float, default=600.0, help="seconds of looped replay")
@@ -455,6 +464,9 @@ def main(argv: list[str] | None = None) -> int:
     samples, t0, rc = soak(a)
     w1 = time.monotonic()
     r = analyse(a, samples, t0)
+    if (why := invalid_run(r["report"])) is not None:
+        print(f"[soak] invalid run, nothing written: {why}; the node logs are under {a.out / 'logs'}", flush=True)
+        return 1
     delay = r["final"]["inference_node"].get("obs_to_chunk_ms.p50", 1000.0) / 1e3  # only read with switch_policy rtc
     alone = measure_alone(a.bag, a.requests, r["report"]["run"].get("chunk_period_ms.p50") or 600.0, delay)
     walls = (w1 - w0, time.monotonic() - w1)

@@ -82,3 +82,11 @@ def test_newest_takes_the_snapshot_with_the_larger_count():
     assert newest("executor_node", report, observer) == {"executor.ticks": 960.0, "executor.idle_ticks": 4.0}
     assert newest("executor_node", report, None) == {"executor.ticks": 900.0, "executor.idle_ticks": 3.0}
     assert newest("inference_node", {"obs_to_chunk_ms.p50": "5"}) == {}  # no count: not a snapshot to compare
+
+
+def test_a_soak_whose_executor_commanded_nothing_is_invalid():
+    from benchmarks.bench_soak import invalid_run
+
+    assert invalid_run({"run": {"commands": 0, "chunks_received": 424}}) == "the executor published no hand command"
+    assert invalid_run({"run": {}}) is not None
+    assert invalid_run({"run": {"commands": 17868}}) is None
