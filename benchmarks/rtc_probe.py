@@ -75,6 +75,7 @@ def main(argv: list[str] | None = None) -> int:
                 pol.guide.reset()  # A: nothing to guide against (a plain chunk, which the guide remembers)
                 A = pol.predict_chunk(obs[(ep.id, t)], t * P, Ta, t * P, a.d * P / 1e9)
                 t0 = time.perf_counter()
+                # half a step under d periods, so that RTCParams.delay's ceil gives exactly d
                 B = pol.predict_chunk(obs[(ep.id, t + a.s)], (t + a.s) * P, Tb, (t + a.s) * P, (a.d - 0.5) * P / 1e9)
                 ms.append((time.perf_counter() - t0) * 1e3)
                 ga = np.einsum("hij,khjl->khil", Ta, A.chunk.rel_T)  # world-frame targets [L, hands, 4, 4]

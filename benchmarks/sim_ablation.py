@@ -13,12 +13,11 @@ that is slow on this CPU gets the latency of a faster machine; every factor is a
 table and verdicts, run into RUN/closed_loop/<name>@rtf<F>/, and 1 into RUN/closed_loop/<name>/), and
 `stack_variants` runs a trained variant again with other `dextacwam-sim-eval` flags (e.g. `--synchronous`, the
 authors' infer-then-play client, or `--switch-policy rtc`; `real_time_factor` restricts one to some of the
-factors). Each trained variant,
-each stack variant and the expert then run `dextacwam-sim-eval` (every node of the stack, real DDS, sim_node judging
-the task) into RUN/closed_loop/<name>/. A variant's closed-loop report is reused while its checkpoint's content and
-the settings are unchanged (RUN/closed_loop/<variant>/ablation_key.json), so a rerun after an interruption redoes
-only what did not finish. Writes RUN/sim_ablation_report.json and, with --doc, the `sim-ablation` section of
-docs/results.md.
+factors). Each trained variant, each stack variant and the expert then run `dextacwam-sim-eval` (every node of the
+stack, real DDS, sim_node judging the task) into RUN/closed_loop/<name>/. A variant's closed-loop report is reused
+while its checkpoint's content and the settings are unchanged (RUN/closed_loop/<variant>/ablation_key.json), so a
+rerun after an interruption redoes only what did not finish. Writes RUN/sim_ablation_report.json and, with --doc,
+the `sim-ablation` section of docs/results.md.
 """
 
 from __future__ import annotations
@@ -80,7 +79,8 @@ def closed_loop(name: str, checkpoint: Path | None, cl: dict[str, Any], run_dir:
     when already run alike; `flags`: further sim-eval arguments (a stack variant, e.g. ["--synchronous"])."""
     from dextacwam_ros.sim.evaluate import main as sim_eval
 
-    out = run_dir / "closed_loop" / loop_dir(name, float(cl.get("real_time_factor", 1.0)))
+    factor = float(cl.get("real_time_factor", 1.0))
+    out = run_dir / "closed_loop" / loop_dir(name, factor)
     key = {"checkpoint_sha256": checkpoint_digest(checkpoint) if checkpoint else "expert", "closed_loop": cl}
     if flags:
         key["flags"] = list(flags)
@@ -91,8 +91,8 @@ def closed_loop(name: str, checkpoint: Path | None, cl: dict[str, Any], run_dir:
         args = ["--task", str(cl["task"]), "--episodes", str(cl["episodes"]), "--seed", str(cl["seed"]),
                 "--max-s", str(cl.get("max_s", 10.0)), "--out", str(out)]
         args += ["--checkpoint", str(checkpoint)] if checkpoint else ["--expert"]
-        if float(cl.get("real_time_factor", 1.0)) != 1.0:  # a slower world on simulated time: a faster machine
-            args += ["--sim-time", "-p", f"sim_node:real_time_factor:={float(cl['real_time_factor']):g}"]
+        if factor != 1.0:  # a slower world on simulated time: a faster machine
+            args += ["--sim-time", "-p", f"sim_node:real_time_factor:={factor:g}"]
         args += list(flags or [])
         t0 = time.perf_counter()
         code = sim_eval(args)

@@ -160,12 +160,19 @@ def switch_values(report: SwitchReport | None) -> dict[str, float]:
     return out
 
 
-def switch_size(a_T: Array, a_q: Array, b_T: Array, b_q: Array) -> SwitchSize:
-    """SwitchSize between two commands (poses [n_hands, 4, 4], hand joints [n])."""
-    pos = max(float(np.linalg.norm(a_T[h, :3, 3] - b_T[h, :3, 3])) for h in range(a_T.shape[0]))
-    rot = max(float(np.linalg.norm(se3.so3_log(a_T[h, :3, :3] @ b_T[h, :3, :3].T))) for h in range(a_T.shape[0]))
-    hand = float(np.max(np.abs(a_q - b_q))) if a_q.size else 0.0
-    return SwitchSize(pos, rot, hand)
+def _offset(a_T: Array, a_q: Array, b_T: Array, b_q: Array) -> tuple[Array, Array, Array]:
+    """Command a relative to command b: per hand the world-frame translation dt [n_hands, 3] and the rotation vector
+    w [n_hands, 3] (R_a = exp(w)·R_b), and the hand joints' dq (the switch blend's offset, and SwitchSize's)."""
+    n_h = a_T.shape[0]
+    dt = np.stack([a_T[h, :3, 3] - b_T[h, :3, 3] for h in range(n_h)])
+    w = np.stack([se3.so3_log(a_T[h, :3, :3] @ b_T[h, :3, :3].T) for h in range(n_h)])
+    return dt, w, a_q - b_q
+
+
+def switch_size(dt: Array, w: Array, dq: Array) -> SwitchSize:
+    """SwitchSize of an offset (_offset)."""
+    hand = float(np.max(np.abs(dq))) if dq.size else 0.0
+    return SwitchSize(float(np.linalg.norm(dt, axis=1).max()), float(np.linalg.norm(w, axis=1).max()), hand)
 
 
 @dataclass(frozen=True)
@@ -387,9 +394,9 @@ class ChunkExecutor:
             src, kind = self._switch_source(now_ns)
             c["switches_in_blend"] += kind == "blend"
             new = chosen.at(k)
-            gap = switch_size(src.T, src.q, new.T, new.q) if src is not None and kind != "frozen" else None
-            switched = (kind, gap)
-            self._blend = self._offset_blend(src, new) if self._blends_from(kind) else None
+            off = _offset(src.T, src.q, new.T, new.q) if src is not None else None
+            switched = (kind, switch_size(*off) if off is not None and kind != "frozen" else None)
+            self._blend = _Blend(*off, self.params.blend_steps) if off is not None and self._blends_from(kind) else None
             c["blends" if self._blend is not None else "switches_unblended"] += 1
             self._playing = chosen
         else:
@@ -418,7 +425,7 @@ class ChunkExecutor:
         report = None
         if switched is not None:
             prev = self._last_out
-            jump = switch_size(want.T, want.q, prev.T, prev.q) if prev is not None else None
+            jump = switch_size(*_offset(want.T, want.q, prev.T, prev.q)) if prev is not None else None
             report = SwitchReport(switched[0], switched[1], jump)
         out, clamped = self._clamp(want)
         self._last_out = out
@@ -435,14 +442,6 @@ class ChunkExecutor:
             b = self._blend
             return b.apply(old, min(1.0, (b.i + 1) / b.n)), "blend"
         return (self._last_out.copy() if self._last_out is not None else self._measured_out()), "frozen"
-
-    def _offset_blend(self, src: _Out | None, new: _Out) -> _Blend | None:
-        if src is None:
-            return None
-        n_h = new.T.shape[0]
-        dt = np.stack([src.T[h, :3, 3] - new.T[h, :3, 3] for h in range(n_h)])
-        w = np.stack([se3.so3_log(src.T[h, :3, :3] @ new.T[h, :3, :3].T) for h in range(n_h)])
-        return _Blend(dt, w, src.q - new.q, self.params.blend_steps)
 
     def _blends_from(self, kind: str) -> bool:
         """Whether a switch from a source of this kind (_switch_source) is blended."""
