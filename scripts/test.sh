@@ -7,4 +7,5 @@ bash scripts/setup.sh
 .venv/bin/ruff check .
 export AMENT_PREFIX_PATH="$PWD/.venv${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}"
 # timing benchmarks (-m bench) are not part of the suite: their thresholds depend on the machine's load
-exec .venv/bin/python -m pytest -q -p no:cacheprovider -m "not bench" "$@" test
+# -rfER: the short summary lists failures, errors and the DDS tests that passed only on a rerun (test/conftest.py)
+exec .venv/bin/python -m pytest -q -p no:cacheprovider -rfER -m "not bench" "$@" test

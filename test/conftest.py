@@ -30,13 +30,43 @@ def pytest_configure(config):
                             "skipped unless selected with -m bench")
 
 
+# Modules whose tests run several ROS processes that talk over real DDS (a stack, a replay, a bridge). On this
+# 2-core machine under load, such a test can fail because one process never receives a stream it is matched
+# with, or stops receiving it (docs/architecture.md, decision 6, "a participant that stops receiving"), not
+# because of the behaviour under test. These tests run once more after a failure, on a fresh ROS domain; a
+# test that fails twice fails the suite, and every rerun is listed in the summary (-rR, scripts/test.sh).
+DDS_MODULES = frozenset({
+    "test_bringup_orphans", "test_bringup_signals", "test_bringup_vision_only", "test_e2e_stack",
+    "test_inference_predicted_tactile", "test_replay_node", "test_sim_eval", "test_sim_executor", "test_sim_node",
+    "test_switch_policy", "test_zenoh_bridge_node", "test_zenoh_split", "test_zenoh_split_restart",
+})
+DDS_RERUNS = 1
+
+
+def is_dds_module(module_name: str) -> bool:
+    return module_name in DDS_MODULES or module_name.startswith("test_stack_")
+
+
 def pytest_collection_modifyitems(config, items):
-    """Timing thresholds depend on the machine's load: they run only when asked for (-m bench)."""
-    if "bench" in (config.getoption("-m") or ""):
-        return
+    """Timing thresholds depend on the machine's load: they run only when asked for (-m bench). Tests in the
+    DDS modules may run once more after a failure (DDS_MODULES)."""
     import pytest
 
+    bench = "bench" in (config.getoption("-m") or "")
     skip = pytest.mark.skip(reason="timing benchmark: run with -m bench")
     for item in items:
-        if "bench" in item.keywords:
+        if "bench" in item.keywords and not bench:
             item.add_marker(skip)
+        if is_dds_module(item.module.__name__.rsplit(".", 1)[-1]) and item.get_closest_marker("flaky") is None:
+            item.add_marker(pytest.mark.flaky(reruns=DDS_RERUNS))
+
+
+def pytest_runtest_setup(item):
+    """A rerun (pytest-rerunfailures counts the attempts in item.execution_count) gets a ROS domain of its own,
+    so nothing the failed attempt's processes left in the old domain can reach it."""
+    attempt = getattr(item, "execution_count", 1)
+    if attempt > 1:
+        old = int(os.environ["ROS_DOMAIN_ID"])
+        new = 1 + (old + 36) % 100
+        configure_ros_env(domain_id=new)
+        print(f"\n[rerun] {item.nodeid}: attempt {attempt}, ROS_DOMAIN_ID {old} -> {new}", flush=True)

@@ -123,7 +123,8 @@ class Probe:
                 if pred():
                     return time.monotonic() - t0
             time.sleep(0.05)
-        raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}; last diagnostics:\n{self.diag_summary()}")
+        raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}; last diagnostics:\n{self.diag_summary()}"
+                             f"\n{process_forensics()}")
 
     def counter(self, node: str, key: str) -> float:
         """A node's counter as its newest /dextacwam/latency report has it (0 before any)."""
@@ -142,10 +143,14 @@ class Probe:
         return None
 
     def diag_summary(self) -> str:
+        """Each diagnostic's newest status and how long ago it came (a node reports a status when it changes, so
+        an old one is still the node's word, while a node that went quiet shows only as old)."""
         last: dict[str, DiagEvent] = {}
         for d in list(self.diag):
             last[d.name] = d
-        return "\n".join(f"  {n}: {ma.LEVEL_NAMES[d.level]} {d.message}" for n, d in sorted(last.items()))
+        now = time.monotonic()
+        return "\n".join(f"  {n}: {ma.LEVEL_NAMES[d.level]} {d.message} ({now - d.t:.0f} s ago)"
+                         for n, d in sorted(last.items()))
 
     def publisher(self, msg_type: type, topic: str) -> Any:
         from dextacwam_ros.nodes.common import SENSOR_QOS
@@ -162,6 +167,30 @@ class Probe:
         self.executor.shutdown(timeout_sec=1.0)
         self.thread.join(timeout=2.0)
         teardown(self.rclpy, self.node, self.ctx, "test probe")
+
+
+def process_forensics() -> str:
+    """What a timed-out wait should leave behind about the processes: the load, and for each process this test
+    process started (the stack's nodes, a replay), its state, CPU time, threads and the Fast DDS shared-memory
+    ports it holds open (a participant that holds no port receives nothing over shared memory)."""
+    import psutil
+
+    lines = [f"  load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}; /dev/shm: "
+             f"{len(list(Path('/dev/shm').glob('fastdds_port*[0-9]')))} port segments, "
+             f"{len(list(Path('/dev/shm').glob('fastdds_port*_el')))} port locks"]
+    for p in psutil.Process().children(recursive=True):
+        try:
+            with p.oneshot():
+                cmd = p.cmdline()
+                name = next((cmd[i + 1].rsplit(".", 1)[-1] for i, a in enumerate(cmd[:-1]) if a == "-m"), p.name())
+                ports = sorted(Path(f.path).name.removeprefix("fastdds_port").removesuffix("_el")
+                               for f in p.open_files() if Path(f.path).name.startswith("fastdds_port"))
+                t = p.cpu_times()
+                lines.append(f"  pid {p.pid} {name}: {p.status()}, cpu {t.user + t.system:.1f} s, "
+                             f"{p.num_threads()} threads, shm ports {','.join(ports) or 'none'}")
+        except (psutil.Error, OSError) as exc:
+            lines.append(f"  pid {p.pid}: {type(exc).__name__}")
+    return "processes:\n" + "\n".join(lines)
 
 
 def teardown(rclpy: Any, node: Any, ctx: Any, what: str, timeout_s: float = 20.0) -> None:
