@@ -19,7 +19,7 @@ from dextacwam_ros.model import load_model_config
 from dextacwam_ros.policy.chunk_policy import PolicyOutput, PolicyParams, RTCInfo
 from dextacwam_ros.policy.gate import GateParams
 from dextacwam_ros.policy.loading import ModelSource
-from dextacwam_ros.policy.observation import ObservationParams, RawObservation
+from dextacwam_ros.policy.observation import ObservationAssembler, ObservationParams, RawObservation
 from dextacwam_ros.policy.server import InferenceServer, LatentShapeError, chunk_latency_values, rtc_accounting
 
 pytestmark = pytest.mark.timeout(300)
@@ -123,6 +123,15 @@ def test_server_requests_latents_serves_a_chunk_and_accounts_for_it() -> None:
     assert not server.tick(clock())
     assert lat.counter("latent_request_timeouts") == 1 and lat.counter("refused.tactile_latent.STALE") == 1
     assert health.last["inference"][0] == 3 and "no latents" in health.last["inference"][1]
+    # the camera's newest frame is older than max_obs_age_s by now: the refusal names it too
+    assert "; also camera/head: STALE: newest frame" in health.last["inference"][1], health.last["inference"]
+    # a camera with a fresh frame is not named; one never heard from is
+    feed(server, clock.t)
+    assert server.inputs.stale_cameras(clock.t) == []
+    assert server.inputs.stale_cameras(clock.t + int(server.obs_params.max_obs_age_s * 1e9) + MS) == [
+        f"camera/head: STALE: newest frame {server.obs_params.max_obs_age_s * 1e3 + 1:.0f} ms old"]
+    empty = ObservationAssembler(LAY, ObservationParams())
+    assert empty.stale_cameras(clock.t) == ["camera/head: NO_DATA: nothing received yet"]
 
 
 def test_vision_only_server_refuses_latents_and_takes_the_cameras(tmp_path) -> None:

@@ -97,6 +97,21 @@ class ObservationAssembler:
         with self._lock:
             self._latents = (int(t_ns), latents, int(recv_ns))
 
+    def stale_cameras(self, now_ns: int) -> list[str]:
+        """The cameras whose newest frame is missing or older than max_obs_age_s at now_ns, each as
+        "camera/<view>: <why>": what else a refusal for missing latents should name (the latents' timeout is
+        found first, and a camera that failed meanwhile would stay unnamed until the latents come back)."""
+        limit = int(self.p.max_obs_age_s * 1e9)
+        out = []
+        with self._lock:
+            for v in self.p.cameras:
+                latest = self.cameras[v].latest()
+                if latest is None:
+                    out.append(f"camera/{v}: NO_DATA: nothing received yet")
+                elif now_ns - latest[0] > limit:
+                    out.append(f"camera/{v}: STALE: newest frame {(now_ns - latest[0]) / 1e6:.0f} ms old")
+        return out
+
     # -- assembly (worker) --------------------------------------------------------------------
     def assemble(self, request_ns: int, now_ns: int) -> RawObservation:
         """The observation answering the request at request_ns; ObservationIncomplete (reason WAITING:

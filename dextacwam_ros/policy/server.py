@@ -117,8 +117,10 @@ class InferenceServer:
         if decision == "timeout":
             self.latency.count("latent_request_timeouts")
             stream, what = ("tactile_latent", "latents") if self.has_tactile else ("observation", "observation")
+            also = self.inputs.stale_cameras(now)
             self.refuse(ObservationIncomplete(stream, "STALE",
-                                              f"no {what} {self.gate_params.latent_timeout_s:.1f} s after the request"))
+                                              f"no {what} {self.gate_params.latent_timeout_s:.1f} s after the request"
+                                              + (f"; also {'; '.join(also)}" if also else "")))
         elif decision == "request":
             if not self.has_tactile:  # vision-only: no latents to ask for, the worker takes the cameras now
                 self.wake.set()
