@@ -2,9 +2,10 @@
 
 One inference at a time: while one runs, or while a request is in flight, nothing new is asked. A
 request unanswered for latent_timeout_s is dropped (counted, refused as STALE; the refusal also names each
-camera whose newest frame is missing or older than max_obs_age_s) and the next decision is made afresh. What is due: `async` asks when the scheduler says so (early enough, from the measured
-latency, that the new chunk lands before the current one runs out); `synchronous` is the authors'
-client, the baseline: infer, play the whole chunk, then infer again.
+camera whose newest frame is missing or older than max_obs_age_s) and the next decision is made afresh.
+What is due: `async` asks when the scheduler says so (early enough, from the measured latency, that the
+new chunk lands before the current one runs out); `synchronous` is the authors' client, the baseline:
+infer, play the whole chunk, then infer again.
 """
 
 from __future__ import annotations
