@@ -13,6 +13,8 @@ if str(ROOT) not in sys.path:
 # context then aborts the next renderer in the same process)
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+import pytest  # noqa: E402
+
 from dextacwam_ros.ros_env import clean_shm_zombies, configure_ros_env  # noqa: E402
 
 # One ROS_DOMAIN_ID per test run (0..101 are valid with default ports; stay in 1..100).
@@ -41,6 +43,7 @@ DDS_MODULES = frozenset({
     "test_switch_policy", "test_zenoh_bridge_node", "test_zenoh_split", "test_zenoh_split_restart",
 })
 DDS_RERUNS = 1
+RERUN_DOMAIN_KEY = pytest.StashKey[int]()  # the domain a rerun attempt replaced, restored after it
 
 
 def is_dds_module(module_name: str) -> bool:
@@ -61,12 +64,38 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(pytest.mark.flaky(reruns=DDS_RERUNS))
 
 
+def shared_fixtures(item) -> list[str]:
+    """The fixtures of this project's test files that outlive one test (module, class, package or session scope):
+    a rerun gets them as the failed attempt left them (pytest-rerunfailures re-creates only function-scoped ones)."""
+    info = getattr(item, "_fixtureinfo", None)
+    out = []
+    for name, defs in (info.name2fixturedefs.items() if info is not None else ()):
+        if defs and defs[-1].scope != "function" and defs[-1].baseid:  # baseid "": pytest's own (tmp_path_factory)
+            out.append(name)
+    return out
+
+
 def pytest_runtest_setup(item):
     """A rerun (pytest-rerunfailures counts the attempts in item.execution_count) gets a ROS domain of its own,
-    so nothing the failed attempt's processes left in the old domain can reach it."""
+    so nothing the failed attempt's processes left in the old domain can reach it, unless it shares a fixture
+    with other tests (a stack or bridge pair of the module, started in the old domain); the domain is restored
+    after it, for the module's next tests."""
     attempt = getattr(item, "execution_count", 1)
     if attempt > 1:
         old = int(os.environ["ROS_DOMAIN_ID"])
+        shared = shared_fixtures(item)
+        if shared:
+            print(f"\n[rerun] {item.nodeid}: attempt {attempt}, ROS_DOMAIN_ID {old} kept (shared fixtures {shared})",
+                  flush=True)
+            return
         new = 1 + (old + 36) % 100
         configure_ros_env(domain_id=new)
+        item.stash[RERUN_DOMAIN_KEY] = old
         print(f"\n[rerun] {item.nodeid}: attempt {attempt}, ROS_DOMAIN_ID {old} -> {new}", flush=True)
+
+
+def pytest_runtest_teardown(item, nextitem):
+    old = item.stash.get(RERUN_DOMAIN_KEY, None)
+    if old is not None:
+        configure_ros_env(domain_id=old)
+        del item.stash[RERUN_DOMAIN_KEY]

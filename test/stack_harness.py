@@ -249,11 +249,12 @@ def on_tick_grid(stamps_ns: list[int], period_ns: int) -> bool:
     return all(b > a and (b - a) % period_ns == 0 for a, b in zip(stamps_ns, stamps_ns[1:], strict=False))
 
 
-def run_demo(tmp: Path) -> tuple[dict[str, Any], Path, str, str]:
-    """The README's main command on the demo bag: (report, output bag, bring-up stdout, node logs)."""
+def run_demo(tmp: Path, *extra: str) -> tuple[dict[str, Any], Path, str, str]:
+    """The README's main command on the demo bag, plus `extra` bring-up flags: (report, output bag, bring-up
+    stdout, node logs)."""
     report, record = tmp / "report.json", tmp / "commands"
     cmd = [sys.executable, "-m", "dextacwam_ros.bringup", "--bag", str(DEMO_BAG), "--report", str(report),
-           "--record", str(record), "--log-dir", str(tmp / "logs"), "--domain-id", os.environ["ROS_DOMAIN_ID"]]
+           "--record", str(record), "--log-dir", str(tmp / "logs"), "--domain-id", os.environ["ROS_DOMAIN_ID"], *extra]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     logs = "\n".join(f"--- {p.name}\n{p.read_text()[-1500:]}" for p in sorted((tmp / "logs").glob("*.log")))
     assert r.returncode == 0, f"bringup failed ({r.returncode}):\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}\n{logs}"

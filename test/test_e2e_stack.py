@@ -1,8 +1,13 @@
 """End to end: the bundled demo bag replayed through all five nodes (separate processes, real DDS),
-exactly as the README's main command runs it, checked from the report and the output bag.
+as the README's main command runs it but on simulated time at half rate (`--sim-time --rate 0.5`), checked
+from the report and the output bag.
 
 These check what the stack did (events, order, counts, finiteness), never how fast: rates, idle ticks
-and latencies are benchmark figures (test_stack_timing.py, `-m bench`; benchmarks/bench_stack.py)."""
+and latencies are benchmark figures (test_stack_timing.py, `-m bench`; benchmarks/bench_stack.py). Half rate
+on simulated time gives the stack twice the wall time per simulated second, so what is checked does not depend
+on the CPU: on a 2-core CPU without native bf16 (AVX2 only, float32 compute) the shipped model's obs -> chunk
+at real time is about 1.7 s, above the executor's max_chunk_age_s (1.5 s), and every chunk is refused
+(docs/benchmarks.md, "Stack"). The real-time path is what the other stack tests run."""
 
 from __future__ import annotations
 
@@ -22,7 +27,7 @@ AGE_REASONS = {RejectReason.TOO_OLD.value, RejectReason.IN_PAST.value}
 
 @pytest.fixture(scope="module")
 def demo_run(tmp_path_factory):
-    return run_demo(tmp_path_factory.mktemp("e2e"))
+    return run_demo(tmp_path_factory.mktemp("e2e"), "--sim-time", "--rate", "0.5")
 
 
 def test_commands_lie_on_the_tick_grid_and_start_only_after_the_first_chunk(demo_run):
