@@ -195,9 +195,18 @@ def replay_topics(bag: Path, params_file: Path, overrides: dict[str, list[str]])
     return chosen
 
 
-def sim_params(seed: int, task: str = "push") -> list[str]:
-    """sim_node's per-episode parameters as the bring-up gives them (the rest comes from the params file)."""
-    return [f"seed:={int(seed)}", f"task:={task}"]
+# The nodes that take part in the lock-step (core.lockstep), of those that run.
+LOCKSTEP_NODES = ("tactile_node", "inference_node", "executor_node")
+
+
+def sim_params(seed: int, task: str = "push", lockstep_nodes: list[str] | None = None) -> list[str]:
+    """sim_node's per-episode parameters as the bring-up gives them (the rest comes from the params file);
+    lockstep_nodes: the running nodes, of which the lock-step participants are taken (None: no lock-step)."""
+    out = [f"seed:={int(seed)}", f"task:={task}"]
+    if lockstep_nodes is not None:
+        names = [n for n in LOCKSTEP_NODES if n in lockstep_nodes]
+        out += ["lockstep:=true", "lockstep_participants:=[" + ",".join(f"'{n}'" for n in names) + "]"]
+    return out
 
 
 def replay_topics_param(bag: Path, params_file: Path, overrides: dict[str, list[str]]) -> str:
@@ -325,6 +334,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                     "every node runs with use_sim_time:=true, so --rate slows or speeds up the whole stack")
     ap.add_argument("--synchronous", action="store_true",
                     help="baseline: infer, then play the whole chunk (the authors' client), for comparison")
+    ap.add_argument("--lockstep", type=float, default=0.0, metavar="SECONDS",
+                    help="--sim only: lock-step on /clock (docs/sim.md): the world steps only when the stack is done with "
+                    "each frame, and every chunk plays from exactly SECONDS (whole frames) after its observation, "
+                    "whatever the machine's speed; implies --sim-time")
     ap.add_argument("--ready-timeout", type=float, default=180.0, help="seconds to wait for the inference node")
     ap.add_argument("--no-monitor", action="store_true", help="do not start the monitor node")
     ap.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID for every process")
@@ -359,6 +372,14 @@ def node_overrides(a: argparse.Namespace) -> dict[str, list[str]]:
         for node, configs in NODE_CONFIGS.items():  # every node that reads the one stack-wide key
             if any(cls is SwitchParams for cls, _ in configs):
                 overrides.setdefault(node, []).append(f"switch_policy:={a.switch_policy}")
+    if getattr(a, "lockstep", 0.0):
+        a.sim_time = True
+        for node in LOCKSTEP_NODES:
+            overrides.setdefault(node, []).append("lockstep:=true")
+        for node in ("inference_node", "executor_node"):
+            overrides.setdefault(node, []).append(f"lockstep_latency_s:={a.lockstep:g}")
+        # as fast as the stack allows (a -p sim_node:real_time_factor:=F given too comes later and wins)
+        overrides.setdefault("sim_node", []).insert(0, "real_time_factor:=100.0")
     if a.sim_time:
         for spec in stack.NODES:
             if spec.name == "bag_replay":  # the clock's source runs on the wall clock
@@ -389,6 +410,8 @@ def node_overrides(a: argparse.Namespace) -> dict[str, list[str]]:
 def run(a: argparse.Namespace) -> int:
     if a.sim and a.bag:
         raise SystemExit("[bringup] --sim and --bag: one robot at a time")
+    if a.lockstep and not a.sim:
+        raise SystemExit("[bringup] --lockstep needs --sim: the world it steps is sim_node's")
     overrides = node_overrides(a)
     b = Bringup(a.params, a.log_dir, overrides, domain_id=a.domain_id)
     print(f"[bringup] fastdds shm clean: {b.shm_clean}", flush=True)
@@ -426,7 +449,7 @@ def run(a: argparse.Namespace) -> int:
         print(f"[bringup] inference node ready after {time.monotonic() - t0:.1f} s", flush=True)
         replay = None
         if a.sim:
-            replay = b.start("sim_node", sim_params(a.sim_seed, a.sim_task))
+            replay = b.start("sim_node", sim_params(a.sim_seed, a.sim_task, names if a.lockstep else None))
             print(f"[bringup] simulating the robot: seed {a.sim_seed}, task {a.sim_task or '-'}", flush=True)
         elif a.bag:
             extra = [f"bag:={a.bag.resolve()}", f"rate:={a.rate}", f"loop:={'true' if a.loop or a.loops else 'false'}"]

@@ -11,6 +11,7 @@ from __future__ import annotations
 from dextacwam_ros.bridge.config import BridgeParams
 from dextacwam_ros.core.chunk_intake import ExecutorNodeParams
 from dextacwam_ros.core.executor import ExecutorParams
+from dextacwam_ros.core.lockstep import LockstepLatencyParams, LockstepParams
 from dextacwam_ros.core.params import fields_of
 from dextacwam_ros.core.preprocess import CameraIngestParams
 from dextacwam_ros.core.rtc import RTCParams, SwitchParams
@@ -33,16 +34,18 @@ COMMON: tuple[tuple[type, str], ...] = ((StackNodeParams, ""),)
 
 # Keyed by the name a node gives itself in code (a launch file may rename it: zenoh_bridge_<side>).
 NODE_CONFIGS: dict[str, tuple[tuple[type, str], ...]] = {
-    "executor_node": (*COMMON, (ExecutorParams, ""), (ExecutorNodeParams, ""), (SwitchParams, "")),
+    "executor_node": (*COMMON, (ExecutorParams, ""), (ExecutorNodeParams, ""), (SwitchParams, ""), (LockstepParams, ""),
+                      (LockstepLatencyParams, "")),
     "inference_node": (*COMMON, (ModelSource, ""), (PolicyParams, ""), (ObservationParams, ""), (GateParams, ""),
-                       (SchedulerParams, "scheduler."), (SwitchParams, ""), (RTCParams, "rtc."), (PredictionParams, "")),
+                       (SchedulerParams, "scheduler."), (SwitchParams, ""), (RTCParams, "rtc."), (PredictionParams, ""),
+                       (LockstepParams, ""), (LockstepLatencyParams, "")),
     "compressor_node": (*COMMON, (ModelSource, ""), (CaptureParams, "")),
-    "tactile_node": (*COMMON, (TactileIngestParams, ""), (HealthParamsS, "health.")),
+    "tactile_node": (*COMMON, (TactileIngestParams, ""), (HealthParamsS, "health."), (LockstepParams, "")),
     "camera_node": (*COMMON, (CameraIngestParams, ""),),
     "monitor_node": (*COMMON, (MonitorParams, ""),),
     "zenoh_bridge": (*COMMON, (BridgeParams, ""),),
     "bag_replay": ((ReplayParams, ""),),
-    "sim_node": (*COMMON, (SimParams, ""),),
+    "sim_node": (*COMMON, (SimParams, ""), (LockstepParams, "")),
 }
 
 

@@ -65,6 +65,7 @@ topics:
   ee_target: /{hand}_arm/ee_target
   hand_joint_command: /hands/joint_command
   latency: /dextacwam/latency
+  lockstep: /dextacwam/lockstep                                   # lock-step grants: how far sim_node may step (docs/sim.md)
   diagnostics: /diagnostics
 
 # Frame names on the chunk message (MultiDOFJointTrajectory.joint_names).

@@ -99,6 +99,28 @@ def test_a_short_model_episode_produces_the_nodes_counts(tmp_path: Path) -> None
     assert ep["idle_ticks"] == int(float(nodes["executor_node"]["executor.idle_ticks"]))
 
 
+def test_a_lockstep_model_episode_plays_every_chunk_exactly_the_set_latency_after_its_observation(tmp_path: Path) -> None:
+    """--lockstep 0.2: the world waits for the stack at each frame, so each chunk's first command is 6 frames
+    (200 ms of simulated time) after its observation, every one of them, and nothing stalled."""
+    out = tmp_path / "lockstep"
+    main(["--task", "push", "--episodes", "1", "--seed", "3", "--out", str(out), "--max-s", "2.0", "--lockstep", "0.2",
+          *SMALL_CAMERA])
+    report = _report(out)
+    (ep,) = report["episodes"]
+    assert ep["status"] in ("success", "timeout"), ep
+    assert report["meta"]["variant"] == "async, lock-step 200 ms"
+    nodes = json.loads((out / "episodes" / "ep_00003" / "latency_values.json").read_text())
+    ex, sim = nodes["executor_node"], nodes["sim_node"]
+    assert float(ex["obs_to_command_ms.count"]) >= 2, ex
+    # mean == max: every value is the max, and it is 6 frames
+    assert float(ex["obs_to_command_ms.max"]) == pytest.approx(200.0, abs=0.01), ex
+    assert float(ex["obs_to_command_ms.mean"]) == pytest.approx(200.0, abs=0.01), ex
+    assert int(sim["lockstep_stalls"]) == 0 and float(sim["lockstep_wait_s"]) > 0, sim
+    for node in ("executor_node", "inference_node", "tactile_node", "sim_node"):
+        assert "lockstep.stalls" not in nodes[node] and "lockstep.rejected_grants" not in nodes[node], (node, nodes[node])
+    assert "missed_ticks" not in ex, ex  # every frame of the world got its tick
+
+
 def test_wilson_interval_and_drop_counters() -> None:
     lo, hi = R.wilson(0, 10)
     assert lo == 0.0 and hi == pytest.approx(0.2775, abs=1e-4)

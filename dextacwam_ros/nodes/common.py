@@ -41,6 +41,8 @@ COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability
 RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 # Chunks: keep the last two so a late-joining executor still gets the newest one.
 CHUNK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2, reliability=ReliabilityPolicy.RELIABLE)
+# Lock-step grants (core.lockstep): every one counts, and a participant's newest is what matters.
+LOCKSTEP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
 DIAG_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
 
@@ -160,6 +162,36 @@ class StackNode(Node):
             self.set_health(component, ma.ERROR, str(exc), sticky=True)
             return False
         return True
+
+    # -- lock-step (core.lockstep) ----------------------------------------------------------------
+    def lockstep_publisher(self) -> Any:
+        from std_msgs.msg import Header
+
+        return self.create_publisher(Header, self.layout.topic("lockstep"), LOCKSTEP_QOS)
+
+    def publish_grant(self, pub: Any, t_ns: int, chunks: int | None = None) -> None:
+        """Grant the world the frame time t_ns: this node has done everything it does up to t_ns."""
+        from std_msgs.msg import Header
+
+        from dextacwam_ros.core.lockstep import encode_grant
+
+        pub.publish(Header(stamp=ma.ns_to_time(int(t_ns)), frame_id=encode_grant(self.config_key, chunks)))
+
+    def lockstep_subscription(self, on_grant: Any) -> Any:
+        """on_grant(node, t_ns, chunks) for every readable grant; an unreadable one is counted and reported."""
+        from std_msgs.msg import Header
+
+        from dextacwam_ros.core.lockstep import LockstepError, parse_grant
+
+        def cb(msg: Header) -> None:
+            try:
+                node, chunks = parse_grant(msg.frame_id)
+                on_grant(node, stamp_ns(msg.stamp), chunks)
+            except LockstepError as exc:
+                self.latency.count("lockstep.rejected_grants")
+                self.set_health("lockstep", ma.ERROR, str(exc), sticky=True)
+
+        return self.create_subscription(Header, self.layout.topic("lockstep"), cb, LOCKSTEP_QOS)
 
     # -- health ---------------------------------------------------------------------------------
     def set_health(self, component: str, level: int, message: str, sticky: bool = False, **values: Any) -> None:

@@ -6,6 +6,10 @@ chunk that covers "now" (steps elapsed during inference are skipped), blended at
 clamped per tick, held when no valid chunk covers now. Each chunk's anchor is the measured EE
 pose interpolated at the chunk's observation time t0 (core.pose_history), the same function the
 inference node used to build the state, so T_abs = T_anchor . T_rel uses ONE anchor per chunk.
+
+With `lockstep` (core.lockstep.ExecutorGate) a tick waits for the inference node's grant of the frame before
+it and for every chunk that grant announces; a chunk observed at t0 is held back and offered at the tick at
+t0 + lockstep_latency_s (whole frames); each tick, once done, grants its time to sim_node.
 """
 
 from __future__ import annotations
@@ -23,8 +27,9 @@ import msg_adapters as ma
 from dextacwam_ros.core import realtime
 from dextacwam_ros.core.chunk import Chunk
 from dextacwam_ros.core.chunk_intake import ChunkPairer, ExecutorNodeParams, FirstCommandLatency, HoldHealth
-from dextacwam_ros.core.errors import InputError
+from dextacwam_ros.core.errors import InputError, PoseUnavailable
 from dextacwam_ros.core.executor import ChunkExecutor, ExecStatus, ExecutorParams, Rejected, switch_values
+from dextacwam_ros.core.lockstep import ExecutorGate, LockstepLatencyParams, LockstepParams, latency_frames
 from dextacwam_ros.core.pose_history import PoseHistory
 from dextacwam_ros.core.rtc import SwitchParams
 from dextacwam_ros.core.timing import PeriodicSchedule
@@ -48,6 +53,14 @@ class ExecutorNode(StackNode):
         self.hold = HoldHealth(self.node_params.error_after_s)
         self._next_id = 0
         self._stop = threading.Event()
+        self.ls = cfg[LockstepParams]
+        self.gate = (ExecutorGate(latency_frames(cfg[LockstepLatencyParams].lockstep_latency_s, lay.period_ns), lay.period_ns)
+                     if self.ls.lockstep else None)
+        self.pub_grant = self.lockstep_publisher() if self.ls.lockstep else None
+        self.command_ticks = 0  # ticks that published a command
+        self.joints_stamp = -1  # the newest joint states' stamp (lock-step: the measured state's frame)
+        if self.ls.lockstep:
+            self.lockstep_subscription(self._on_grant)
 
         self.pub_pose = {h: self.create_publisher(PoseStamped, lay.topic("ee_target", hand=h), RECORD_QOS) for h in lay.hands}
         self.pub_hand = self.create_publisher(JointState, lay.topic("hand_joint_command"), RECORD_QOS)
@@ -74,7 +87,8 @@ class ExecutorNode(StackNode):
             verdict = self.poses[hand].add(stamp_ns(msg.header.stamp), T)
             if verdict == "ok":
                 try:
-                    self.exec.set_measured(hand, T, self.now_ns())
+                    # lock-step: the frame's time, not when it came (which depends on the machine)
+                    self.exec.set_measured(hand, T, stamp_ns(msg.header.stamp) if self.gate is not None else self.now_ns())
                 except InputError as exc:
                     self.latency.count(f"ee_pose_{hand}.rejected")
                     self.set_health(f"input/ee_pose_{hand}", ma.ERROR, str(exc), sticky=True)
@@ -90,8 +104,10 @@ class ExecutorNode(StackNode):
             self.latency.count("joint_states.rejected")
             self.set_health("input/joint_states", ma.ERROR, str(exc), sticky=True)
             return
+        t = stamp_ns(msg.header.stamp)
         with self._lock:
-            self.exec.set_measured_hand_q(q, self.now_ns())
+            self.exec.set_measured_hand_q(q, t if self.gate is not None else self.now_ns())
+            self.joints_stamp = max(self.joints_stamp, t)
 
     def _on_part(self, part: str, msg: Any) -> None:
         """Chunks come as two messages with one stamp; offer the chunk when both arrived."""
@@ -102,7 +118,41 @@ class ExecutorNode(StackNode):
             if self.pairer.unpaired > unpaired:  # a partner that never came
                 self.latency.count("rejected.UNPAIRED", self.pairer.unpaired - unpaired)
         if entry is not None:
+            if self.gate is not None:  # lock-step: offered at the tick that plays it (_offer_due)
+                with self._lock:
+                    self.gate.hold(stamp_ns(msg.header.stamp), entry)
+                return
             self._offer(entry["arms"], entry["hands"], now)
+
+    def _on_grant(self, node: str, t_ns: int, chunks: int | None) -> None:
+        if node == "inference_node" and self.gate is not None:
+            with self._lock:
+                self.gate.on_grant(t_ns, chunks)
+
+    def _lockstep_wait(self, t_next: int, since: float) -> bool:
+        """Lock-step: True while the tick at t_next must wait (for at most lockstep_stall_s on the wall clock)."""
+        assert self.gate is not None
+        with self._lock:
+            try:
+                inputs = min([self.joints_stamp] + [self.poses[h].latest()[0] for h in self.layout.hands])
+            except PoseUnavailable:
+                inputs = None
+            why = self.gate.may_tick(t_next, inputs)
+            if why is None:
+                return False
+            if time.monotonic() - since <= self.ls.lockstep_stall_s:
+                return True
+            self.gate.announced = self.gate.received  # go on without it: counted, the episode is not exact
+        self.latency.count("lockstep.stalls")
+        self.set_health("lockstep", ma.WARN, f"went on after {self.ls.lockstep_stall_s:g} s waiting for {why}", sticky=True)
+        return False
+
+    def _offer_due(self, t_tick: int) -> None:
+        assert self.gate is not None
+        with self._lock:
+            due = self.gate.due(t_tick)
+        for entry in due:
+            self._offer(entry["arms"], entry["hands"], t_tick)
 
     def _offer(self, arms: MultiDOFJointTrajectory, hands: JointTrajectory, now: int) -> None:
         lay = self.layout
@@ -151,6 +201,7 @@ class ExecutorNode(StackNode):
         period = self.layout.period_ns
         sched: PeriodicSchedule | None = None
         clock = self.get_clock()
+        waiting_since: float | None = None  # lock-step: since when the due tick waits
         while not self._stop.is_set():
             # use_sim_time: ticks follow /clock, which may run slower or faster than the wall clock, so the
             # thread sleeps in short wall-clock steps; and the grid starts only once a /clock has arrived
@@ -167,11 +218,19 @@ class ExecutorNode(StackNode):
                 wait_s = sched.sleep_ns(now) / 1e9
                 time.sleep(min(wait_s, SIM_TIME_POLL_S) if sim else wait_s)
                 continue
+            if self.gate is not None:
+                waiting_since = waiting_since or time.monotonic()
+                if self._lockstep_wait(sched.next_deadline_ns(), waiting_since):
+                    time.sleep(SIM_TIME_POLL_S)
+                    continue
+                waiting_since = None
             missed = sched.advance(now)
             if missed < 0:
                 continue
             t_tick = sched.current_tick_ns()
             jitter_ms = abs(sched.jitter_ns(now)) / 1e6
+            if self.gate is not None:
+                self._offer_due(t_tick)
             with self._lock:
                 cmd = self.exec.tick(t_tick)
             self._publish(cmd, t_tick)
@@ -179,6 +238,9 @@ class ExecutorNode(StackNode):
             if missed:
                 self.latency.count("missed_ticks", missed)
             self._account(cmd, t_tick)
+            if self.gate is not None:  # after the accounting: until the grant the clock stays at t_tick
+                self.gate.ticked = True
+                self.publish_grant(self.pub_grant, t_tick, self.command_ticks)
 
     def _publish(self, cmd: Any, t_tick: int) -> None:
         # Nothing is commanded before the first valid chunk: the robot is not driven by the stack
@@ -189,6 +251,7 @@ class ExecutorNode(StackNode):
         for h in lay.hands:
             self.pub_pose[h].publish(ma.matrix_to_pose_stamped(cmd.T_ee[h], t_tick, lay.base_frame))
         self.pub_hand.publish(ma.vector_to_joint_state(lay.hand_joint_names, cmd.hand_q, t_tick))
+        self.command_ticks += 1  # lock-step: announced in the tick's grant
 
     def _account(self, cmd: Any, t_tick: int) -> None:
         with self._lock:

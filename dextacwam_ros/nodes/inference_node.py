@@ -9,6 +9,11 @@ time. With `publish_predicted_tactile` the world model's predicted fingertip ima
 (policy.prediction, on its own thread after the chunk is out) go out as mono8 Images, one topic per
 tactile view, each stamped with its predicted frame's time.
 
+With `lockstep` (core.lockstep.InferenceGrant) the request decision at a frame time waits until every input
+of that frame is here (and, with touch, tactile_node's grant of it), runs on a 5 ms wall-clock timer (a
+sim-time timer would wait for the clock that waits for this node), and grants sim_node the frame after it;
+while a request is in flight the grant stops lockstep_latency_s short of the tick that plays its chunk.
+
 With a vision-only model (tactile_mode "none") the node asks the compressor for nothing: a due request is
 answered from the newest camera frames (ObservationAssembler with tactile=False), and tactile latents that
 arrive anyway are refused (counted as tactile_latent.rejected_no_tactile_views, health input/tactile_latent
@@ -18,6 +23,7 @@ ERROR). Camera, joint-state and pose checks are the same as with touch.
 from __future__ import annotations
 
 import threading
+import time
 from typing import Any
 
 import numpy as np
@@ -28,7 +34,9 @@ from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
 
 import msg_adapters as ma
 from dextacwam_ros.core import se3
-from dextacwam_ros.nodes.common import CHUNK_QOS, SENSOR_QOS, STATE_QOS, StackNode, stamp_ns
+from dextacwam_ros.core.lockstep import InferenceGrant, LockstepLatencyParams, LockstepParams, latency_frames
+from dextacwam_ros.core.observation import ObservationIncomplete
+from dextacwam_ros.nodes.common import CHUNK_QOS, SENSOR_QOS, STATE_QOS, STEADY, StackNode, stamp_ns
 from dextacwam_ros.nodes.runner import run_node
 from dextacwam_ros.policy.chunk_policy import PolicyOutput, load_task  # noqa: F401 - load_task: public here too
 from dextacwam_ros.policy.prediction import PredictedFrame
@@ -39,7 +47,14 @@ class InferenceNode(StackNode):
     def __init__(self) -> None:
         super().__init__("inference_node")
         lay = self.layout
-        self.server = InferenceServer(lay, self.declare_configs(), self.latency, self.set_health, self.now_ns)
+        cfg = self.declare_configs()
+        self.server = InferenceServer(lay, cfg, self.latency, self.set_health, self.now_ns)
+        self.ls = cfg[LockstepParams]
+        self.lgrant = (InferenceGrant(latency_frames(cfg[LockstepLatencyParams].lockstep_latency_s, lay.period_ns), lay.period_ns)
+                       if self.ls.lockstep else None)
+        self._ls_lock = threading.Lock()
+        self.tactile_granted: int | None = None  # lock-step: tactile_node's newest grant
+        self._ls_since = time.monotonic()  # lock-step: wall time of the last grant, or of the last request
         self._stop = threading.Event()
         self.pub_arms = self.create_publisher(MultiDOFJointTrajectory, lay.topic("chunk_arms"), CHUNK_QOS)
         self.pub_hands = self.create_publisher(JointTrajectory, lay.topic("chunk_hands"), CHUNK_QOS)
@@ -52,7 +67,12 @@ class InferenceNode(StackNode):
         for h in lay.hands:
             self.create_subscription(PoseStamped, lay.topic("ee_pose", hand=h), lambda m, h=h: self._on_pose(h, m), STATE_QOS)
         self.create_subscription(JointState, lay.topic("joint_states"), self._on_joints, STATE_QOS)
-        self.create_timer(0.01, self._tick)
+        if self.lgrant is None:
+            self.create_timer(0.01, self._tick)
+        else:
+            self.pub_grant = self.lockstep_publisher()
+            self.lockstep_subscription(self._on_grant)
+            self.create_timer(0.005, self._tick, clock=STEADY)
         self._worker = threading.Thread(target=self._work, name="inference", daemon=False)
         self._worker.start()
 
@@ -124,10 +144,49 @@ class InferenceNode(StackNode):
     def _tick(self) -> None:
         """10 ms timer: ask the compressor for latents when the server says so."""
         now = self.now_ns()
+        if self.lgrant is not None:
+            return self._tick_lockstep(now)
+        self._decide(now)
+
+    def _decide(self, now: int) -> None:
         if self.server.tick(now):
             req = Header()
             req.stamp.sec, req.stamp.nanosec = divmod(now, 1_000_000_000)
             self.pub_request.publish(req)
+
+    def _on_grant(self, node: str, t_ns: int, _chunks: int | None) -> None:
+        if node == "tactile_node":
+            with self._ls_lock:
+                self.tactile_granted = t_ns if self.tactile_granted is None else max(self.tactile_granted, t_ns)
+
+    def _stall(self, why: str) -> None:
+        self.latency.count("lockstep.stalls")
+        self.set_health("lockstep", ma.WARN, f"went on after {self.ls.lockstep_stall_s:g} s waiting for {why}", sticky=True)
+
+    def _tick_lockstep(self, now: int) -> None:
+        """Lock-step: decide at `now` once its inputs are here, then grant what the decision allows."""
+        assert self.lgrant is not None
+        if now == 0 or not self.server.ready:
+            self._ls_since = time.monotonic()  # the stall clock starts with the model ready and the clock running
+            return
+        stalled = time.monotonic() - self._ls_since > self.ls.lockstep_stall_s
+        with self._ls_lock:
+            tactile_until = self.tactile_granted
+        if not self.lgrant.decide_at(now, self.server.inputs.inputs_until(), tactile_until, self.server.has_tactile):
+            if not stalled:
+                return
+            self._stall(f"the inputs of {now / 1e9:.3f} s")
+        if stalled and self.server.gate.abandon():  # simulated time stands still: the latent timeout cannot pass
+            self._stall("the tactile latents of the request")
+            self.server.refuse(ObservationIncomplete("tactile_latent", "STALE", "lock-step: no latents"))
+        in_flight = self.server.gate.in_flight()
+        self._decide(now)
+        if self.server.gate.in_flight() != in_flight:
+            self._ls_since = time.monotonic()  # a new request: the stall clock starts again
+        g = self.lgrant.grant(now, self.server.gate.in_flight())
+        if g is not None:
+            self.publish_grant(self.pub_grant, g, self.lgrant.chunks)
+            self._ls_since = time.monotonic()
 
     def _work(self) -> None:
         log = self.get_logger()
@@ -142,6 +201,8 @@ class InferenceNode(StackNode):
         self.pub_arms.publish(arms)
         self.pub_hands.publish(hands)
         self.pub_forces.publish(ma.float_array_to_msg(c.forces.astype(np.float32), ["step", "finger", "wrench"]))
+        if self.lgrant is not None:
+            self.lgrant.chunks += 1  # announced in the next grant, after the chunk is written
 
     def _publish_predicted(self, frames: list[PredictedFrame]) -> None:
         """From the prediction thread: mono8 Images, one topic per tactile view."""

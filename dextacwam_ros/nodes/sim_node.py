@@ -6,6 +6,10 @@ Publishes what a replayed recording publishes to the stack (the cameras, the 10 
 /joint_states, /{hand}_arm/ee_pose) and /clock; takes /{hand}_arm/ee_target and /hands/joint_command.
 Header stamps are the node's clock at the episode start plus the simulated time; /clock carries the
 same time. Refused commands, blow-up resets and the achieved real-time factor are on /dextacwam/latency.
+
+With `lockstep` (core.lockstep) each step from frame time t waits until every node named in
+`lockstep_participants` has granted t on the lockstep topic; before its first frame the node waits until those
+nodes subscribe to what it publishes, so that no frame is lost to discovery.
 """
 
 from __future__ import annotations
@@ -21,18 +25,33 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image, JointState
 
 import msg_adapters as ma
+from dextacwam_ros.core.errors import ParamError
+from dextacwam_ros.core.lockstep import Barrier, LockstepParams
 from dextacwam_ros.nodes.common import COMMAND_QOS, FINGER_QOS, SENSOR_QOS, STATE_QOS, StackNode
 from dextacwam_ros.nodes.runner import run_node
 from dextacwam_ros.sim.config import SIM_TASKS, SimParams
 from dextacwam_ros.sim.tasks import make_task
 from dextacwam_ros.sim.world import WARNINGS, SimRobot
 
+# Lock-step: how long /clock stays at the origin after every participant subscribed, before the first frame.
+LOCKSTEP_CLOCK_SETTLE_S = 0.5
+
 
 class SimNode(StackNode):
     def __init__(self) -> None:
         super().__init__("sim_node")
         lay = self.layout
-        self.p = p = self.declare_configs()[SimParams]
+        cfg = self.declare_configs()
+        self.p = p = cfg[SimParams]
+        self.ls = cfg[LockstepParams]
+        participants = [n for n in p.lockstep_participants if n]
+        if self.ls.lockstep and not (participants and p.publish_clock):
+            raise ParamError("sim_node: lockstep needs lockstep_participants and publish_clock")
+        self.barrier = Barrier(participants) if self.ls.lockstep else None
+        self._granted = threading.Event()
+        self.cmd_parts = dict.fromkeys(["hand", *self.layout.hands], 0)  # lock-step: command messages per part
+        self.lockstep_wait_s = 0.0
+        self.lockstep_stalls = 0
         self.sim = SimRobot(p, lay)
         self._lock = threading.Lock()  # commands (spin thread) vs stepping (sim thread)
         self.pub_cam = {v: self.create_publisher(Image, lay.topic("camera_raw", view=v), SENSOR_QOS) for v in self.sim.cameras}
@@ -44,6 +63,8 @@ class SimNode(StackNode):
         for h in lay.hands:
             self.create_subscription(PoseStamped, lay.topic("ee_target", hand=h), lambda m, h=h: self._on_target(h, m), COMMAND_QOS)
         self.create_subscription(JointState, lay.topic("hand_joint_command"), self._on_hand, COMMAND_QOS)
+        if self.barrier is not None:
+            self.lockstep_subscription(self._on_grant)
         self.frames = 0  # frames published since the start (stamps keep going forward across episode resets)
         self.t0_ns = self.now_ns()
         self.rtf_achieved = 0.0
@@ -77,12 +98,14 @@ class SimNode(StackNode):
         except ma.MsgAdapterError as exc:  # non-finite position or a bad quaternion: never reaches the sim
             with self._lock:
                 self.sim.counters["refused_nonfinite"] += 1
+                self._took_command(hand)
             self._refused(f"{hand}_ee_target", str(exc))
             return
         with self._lock:
             ok = self.sim.set_ee_target(hand, T)
             if ok and self.first_command_frame < 0:
                 self.first_command_frame = self.frames
+            self._took_command(hand)
         if not ok:
             self._refused(f"{hand}_ee_target", f"position {T[:3, 3].round(3).tolist()} outside the workspace or not a pose")
 
@@ -92,8 +115,90 @@ class SimNode(StackNode):
             ok = self.sim.set_hand_targets(names, np.asarray(msg.position, dtype=np.float64))
             if ok and self.first_command_frame < 0:
                 self.first_command_frame = self.frames
+            self._took_command("hand")
         if not ok:
             self._refused("hand_command", "non-finite values, unknown joint names or a length mismatch")
+
+    def _on_grant(self, node: str, t_ns: int, count: int | None) -> None:
+        if self.barrier is None or node not in self.barrier.granted:
+            return  # a grant for another world, or from a node this one does not wait for
+        with self._lock:
+            # the inference node's count is its chunks, for the executor; only the executor's commands come here
+            self.barrier.grant(node, t_ns, count if node == "executor_node" else None)
+        self._granted.set()
+
+    def _took_command(self, part: str) -> None:
+        """Lock-step: one command message (taken or refused) of part `hand` or an arm; the executor's ticks in are
+        the fewest of any part (with the lock held)."""
+        if self.barrier is None or "executor_node" not in self.barrier.received:
+            return
+        self.cmd_parts[part] += 1
+        self.barrier.received["executor_node"] = min(self.cmd_parts.values())
+        self._granted.set()
+
+    # -- lock-step ----------------------------------------------------------------------------------
+    def _await(self, ready: Any, what: str) -> bool:
+        """Wait until ready() (with the lock held) or lockstep_stall_s on the wall clock (counted, reported);
+        False if the node is stopping."""
+        t0 = time.monotonic()
+        while not self._stop.is_set():
+            with self._lock:
+                waiting = ready()
+            if not waiting:
+                self.lockstep_wait_s += time.monotonic() - t0
+                return True
+            if time.monotonic() - t0 > self.ls.lockstep_stall_s:
+                self.lockstep_stalls += 1
+                self.latency.count("lockstep.stalls")
+                self.set_health("lockstep", ma.WARN, f"went on after {self.ls.lockstep_stall_s:g} s waiting for {what}: "
+                                f"{waiting}", sticky=True)
+                self.lockstep_wait_s += time.monotonic() - t0
+                return True
+            self._granted.wait(0.01)
+            self._granted.clear()
+        return False
+
+    def _unmatched(self) -> list[str]:
+        """Before the first frame: the published topics nobody subscribes to yet, and the lockstep topic's
+        missing grant publishers (discovery), so that the first frames reach the participants."""
+        assert self.barrier is not None
+        pubs = [*self.pub_cam.values(), *self.pub_tac.values(), self.pub_joints, *self.pub_ee.values()]
+        out = [pub.topic_name for pub in pubs if pub.get_subscription_count() < 1]
+        n = len(self.barrier.granted)
+        if self.pub_clock is not None and self.pub_clock.get_subscription_count() < n:
+            out.append(f"/clock ({self.pub_clock.get_subscription_count()} of {n} subscribers)")
+        if self.count_publishers(self.layout.topic("lockstep")) < n:
+            out.append(f"{self.layout.topic('lockstep')} ({self.count_publishers(self.layout.topic('lockstep'))} of {n} publishers)")
+        return out
+
+    def _lockstep_start(self) -> bool:
+        """Lock-step: wait until the participants subscribe, with /clock at the origin meanwhile and for
+        LOCKSTEP_CLOCK_SETTLE_S after, so that each has a clock before the first frame (a frame that comes before
+        its node's first /clock fails that node's stamp check). False if the node is stopping."""
+        assert self.barrier is not None and self.pub_clock is not None
+        self.set_health("lockstep", ma.OK, f"waiting for {sorted(self.barrier.granted)} to subscribe")
+        origin = Clock(clock=ma.ns_to_time(self.t0_ns))
+        t0 = time.monotonic()
+        settle_until = None
+        while not self._stop.is_set():
+            self.pub_clock.publish(origin)
+            if settle_until is None:
+                with self._lock:
+                    missing = self._unmatched()
+                if not missing:
+                    settle_until = time.monotonic() + LOCKSTEP_CLOCK_SETTLE_S
+                elif time.monotonic() - t0 > self.ls.lockstep_stall_s:
+                    self.lockstep_stalls += 1
+                    self.latency.count("lockstep.stalls")
+                    self.set_health("lockstep", ma.WARN, f"went on after {self.ls.lockstep_stall_s:g} s waiting for "
+                                    f"subscribers: {missing}", sticky=True)
+                    settle_until = time.monotonic()
+            elif time.monotonic() >= settle_until:
+                self.lockstep_wait_s += time.monotonic() - t0
+                self.set_health("lockstep", ma.OK, f"stepping when {sorted(self.barrier.granted)} grant each frame")
+                return True
+            self._stop.wait(0.01)
+        return False
 
     # -- the simulation thread ----------------------------------------------------------------------
     def _run(self) -> None:
@@ -112,8 +217,14 @@ class SimNode(StackNode):
         # do not begin behind the wall clock and stay there
         self.sim.observe()
         self.t0_ns = self.now_ns()
-        start = time.monotonic()
+        if self.barrier is not None and not self._lockstep_start():
+            return
+        start = last = time.monotonic()
         while not self._stop.is_set():
+            if self.barrier is not None and self.frames > 0:
+                t_now = self.t0_ns + self.frames * self.sim.frame_ns
+                if not self._await(lambda b=self.barrier, t=t_now: b.blocking(t), f"grants of frame {self.frames}"):
+                    break
             with self._lock:
                 resets = self.sim.counters["blowup_resets"]
                 if not self.sim.step():
@@ -124,10 +235,13 @@ class SimNode(StackNode):
                     self._report_task()
             obs = self.sim.observe()  # reads the state only; commands meanwhile change targets, not the state
             self.frames += 1
+            last = time.monotonic()
             self._publish(obs, self.t0_ns + self.frames * self.sim.frame_ns)
             elapsed = time.monotonic() - start
             self.rtf_achieved = self.frames * self.sim.frame_ns / 1e9 / max(elapsed, 1e-9)
-            delay = start + self.frames * period_wall - time.monotonic()
+            # lock-step: a frame comes at most real_time_factor x faster than the one before (waits are not
+            # made up for); otherwise on a grid from the start, so that the average rate is real_time_factor
+            delay = (last if self.barrier is not None else start + (self.frames - 1) * period_wall) + period_wall - time.monotonic()
             if delay < 0:
                 self.late_frames += 1
             elif self._stop.wait(delay):
@@ -145,6 +259,9 @@ class SimNode(StackNode):
 
     def _publish(self, obs: Any, t_ns: int) -> None:
         lay = self.layout
+        clock_first = self.barrier is not None  # lock-step: each node has the frame's time before its data
+        if clock_first and self.pub_clock is not None:
+            self.pub_clock.publish(Clock(clock=ma.ns_to_time(t_ns)))
         for v, img in obs.cameras.items():
             self.pub_cam[v].publish(ma.array_to_image(img, "rgb8", t_ns, f"{v}_camera_optical_frame"))
         for (h, f), img in obs.tactile.items():
@@ -152,7 +269,7 @@ class SimNode(StackNode):
         self.pub_joints.publish(ma.vector_to_joint_state(obs.joint_names, obs.position, t_ns, obs.velocity, obs.effort))
         for h, T in obs.ee.items():
             self.pub_ee[h].publish(ma.matrix_to_pose_stamped(T, t_ns, lay.base_frame))
-        if self.pub_clock is not None:
+        if self.pub_clock is not None and not clock_first:
             self.pub_clock.publish(Clock(clock=ma.ns_to_time(t_ns)))
 
     def extra_latency_values(self) -> dict[str, Any]:
@@ -161,7 +278,9 @@ class SimNode(StackNode):
         return {"frames": self.frames, "late_frames": self.late_frames, "real_time_factor": round(self.rtf_achieved, 3),
                 "episode": self.sim.episode, "task_success": int(self.task_success),
                 "task_success_frame": self.task_success_frame, "first_command_frame": self.first_command_frame,
-                "task_goal_error_m": round(self.task_goal_error_m, 4), "stamp_origin_ns": self.t0_ns, **counters}
+                "task_goal_error_m": round(self.task_goal_error_m, 4), "stamp_origin_ns": self.t0_ns,
+                **({"lockstep_wait_s": round(self.lockstep_wait_s, 2), "lockstep_stalls": self.lockstep_stalls}
+                   if self.barrier is not None else {}), **counters}
 
     def on_shutdown(self) -> None:
         self._stop.set()

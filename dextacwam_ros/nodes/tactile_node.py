@@ -7,6 +7,9 @@ live frames, frozen and silent sensors). A hand stack is published on /dextacwam
 (8UC5) when all five fingers have a new frame within `finger_sync_tol_s` of each other, stamped
 with the newest of the five; a hand whose worst finger is not usable is not published (ERROR on
 /diagnostics), so the inference node stops and the executor holds at the end of its chunk.
+
+With `lockstep` (core.lockstep) the node grants sim_node the oldest of its fingers' newest handled frame
+stamps: every hand stack of that capture is out (or withheld and counted) before the world steps on.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ import numpy as np
 from sensor_msgs.msg import CompressedImage, Image
 
 import msg_adapters as ma
+from dextacwam_ros.core.lockstep import LockstepParams
 from dextacwam_ros.core.preprocess import tactile_to_model
 from dextacwam_ros.core.sync import HandAssembler
 from dextacwam_ros.core.tactile_health import HandHealth, HealthParamsS, HealthState, TactileIngestParams, diagnostic_level
@@ -45,11 +49,31 @@ class TactileNode(StackNode):
                 self.create_subscription(CompressedImage, lay.topic("tactile_compressed", hand=h, finger=f),
                                          lambda m, h=h, f=f: self._on_finger(h, f, m), FINGER_QOS)
         self.create_timer(0.25, self._report)
+        self.lockstep = cfg[LockstepParams].lockstep
+        self.pub_grant = self.lockstep_publisher() if self.lockstep else None
+        self.handled = dict.fromkeys(lay.tactile_topics(), -1)  # (hand, finger) -> newest frame stamp handled
+        self.granted = -1
 
     def _on_finger(self, hand: str, finger: str, msg: Image | CompressedImage) -> None:
         if not self.stamp_ok(msg.header.stamp, f"tactile/{hand}/{finger}", f"{hand}.{finger}", f"{hand}/{finger}"):
             return
         t = stamp_ns(msg.header.stamp)
+        try:
+            self._handle(hand, finger, msg, t)
+        finally:
+            if self.pub_grant is not None:
+                self._grant(hand, finger, t)
+
+    def _grant(self, hand: str, finger: str, t: int) -> None:
+        with self._lock:
+            self.handled[(hand, finger)] = max(self.handled[(hand, finger)], t)
+            g = min(self.handled.values())
+            if g <= self.granted:
+                return
+            self.granted = g
+        self.publish_grant(self.pub_grant, g)
+
+    def _handle(self, hand: str, finger: str, msg: Image | CompressedImage, t: int) -> None:
         try:
             if isinstance(msg, CompressedImage):
                 gray = ma.compressed_to_gray(msg)

@@ -39,6 +39,7 @@ class RequestGate:
         self.busy = False                    # an inference is running
         self.chunk_t0: int | None = None     # the current chunk's observation time
         self.chunk_pub_ns: int | None = None
+        self.request_ns: int | None = None   # the request being answered (pending or running), for lock-step
 
     def decide(self, now_ns: int) -> str | None:
         with self._lock:
@@ -46,7 +47,7 @@ class RequestGate:
                 return None  # the next request is decided when the inference is done
             if self.pending_ns is not None:
                 if now_ns - self.pending_ns > self.p.latent_timeout_s * 1e9:
-                    self.pending_ns = None
+                    self.pending_ns = self.request_ns = None
                     return "timeout"
                 return None
             if self.p.mode == "synchronous":
@@ -55,9 +56,23 @@ class RequestGate:
             else:
                 due = self.scheduler.should_start(now_ns, self.chunk_t0, busy=False)
             if due:
-                self.pending_ns = int(now_ns)
+                self.pending_ns = self.request_ns = int(now_ns)
                 return "request"
             return None
+
+    def in_flight(self) -> int | None:
+        """The time of the request being answered (its latents awaited or its inference running), else None."""
+        with self._lock:
+            return self.request_ns
+
+    def abandon(self) -> bool:
+        """Drop a pending request whose latents never came (lock-step, where simulated time stands still while
+        it waits, so the latent timeout cannot pass); False if none was pending."""
+        with self._lock:
+            if self.pending_ns is None:
+                return False
+            self.pending_ns = self.request_ns = None
+            return True
 
     def pending(self) -> int | None:
         with self._lock:
@@ -71,11 +86,13 @@ class RequestGate:
     def refused(self) -> None:
         """The pending request's observation was refused: ask again at the next decision."""
         with self._lock:
-            self.pending_ns = None
+            self.pending_ns = self.request_ns = None
 
     def finished(self, chunk_t0: int | None = None, pub_ns: int | None = None) -> None:
         """The inference ended (with its chunk published at pub_ns, or without a chunk)."""
         with self._lock:
             self.busy = False
+            if self.pending_ns is None:  # (serve() calls this twice: a request made in between stays in flight)
+                self.request_ns = None
             if chunk_t0 is not None:
                 self.chunk_t0, self.chunk_pub_ns = int(chunk_t0), pub_ns

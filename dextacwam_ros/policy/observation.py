@@ -97,6 +97,21 @@ class ObservationAssembler:
         with self._lock:
             self._latents = (int(t_ns), latents, int(recv_ns))
 
+    def inputs_until(self) -> int | None:
+        """The newest time at which every stream has a sample (each camera's frame, the joint states, each
+        hand's EE pose): the oldest of their newest stamps; None while one has nothing (lock-step)."""
+        with self._lock:
+            newest = [b.latest() for b in self.cameras.values()] + [self.joints.latest()]
+            if any(x is None for x in newest):
+                return None
+            stamps = [x[0] for x in newest if x is not None]
+            for h in self.layout.hands:
+                try:
+                    stamps.append(self.poses[h].latest()[0])
+                except PoseUnavailable:
+                    return None
+        return min(stamps)
+
     def stale_cameras(self, now_ns: int) -> list[str]:
         """The cameras whose newest frame is missing or older than max_obs_age_s at now_ns, each as
         "camera/<view>: <why>": what else a refusal for missing latents should name (the latents' timeout is

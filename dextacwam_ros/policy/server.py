@@ -13,10 +13,12 @@ diagnostic_msgs levels (msg_adapters.diagnostics). Everything a chunk is measure
 from __future__ import annotations
 
 import threading
+import time
 from collections.abc import Callable
 from typing import Any, Protocol
 
 from dextacwam_ros.core.errors import ChunkRejected
+from dextacwam_ros.core.lockstep import LockstepLatencyParams, LockstepParams, latency_frames
 from dextacwam_ros.core.observation import ObservationIncomplete
 from dextacwam_ros.core.rtc import RTCParams, SwitchParams
 from dextacwam_ros.core.scheduler import InferenceScheduler, SchedulerParams
@@ -79,6 +81,13 @@ class InferenceServer:
         self.gate = RequestGate(layout, self.scheduler, self.gate_params)
         self.inputs = ObservationAssembler(layout, self.obs_params)
         self.latency, self.set_health, self.now_ns = latency, set_health, now_ns
+        # lock-step (core.lockstep): a chunk is published when the simulated clock reads its request time + n - 1
+        # frames, never earlier, so that every time the node accounts (the scheduler's latencies, the gate's
+        # chunk times) is the same on any machine
+        ls, lsl = cfg.get(LockstepParams), cfg.get(LockstepLatencyParams)
+        self.lockstep_release_ns = ((latency_frames(lsl.lockstep_latency_s, layout.period_ns) - 1) * layout.period_ns
+                                    if ls is not None and ls.lockstep and lsl is not None else None)
+        self.lockstep_stall_s = ls.lockstep_stall_s if ls is not None else 0.0
         self.policy: Any = None
         self.prediction: PredictionWorker | None = None
         self.wake = threading.Event()
@@ -145,7 +154,8 @@ class InferenceServer:
                                       self.switch_params, self.rtc_params, keep_decoder=pp.publish_predicted_tactile)
             info(f"model: {self.policy.source}")
             for ms in self.policy.warm_up(stop):
-                self.scheduler.record_latency(ms)  # seeds the estimate
+                # seeds the estimate; in lock-step with the latency every chunk will have, not the machine's
+                self.scheduler.record_latency(ms if self.lockstep_release_ns is None else self.lockstep_release_ns / 1e6)
                 self.latency.record("warmup_chunk_ms", ms)
             if stop.is_set():
                 return False
@@ -194,6 +204,8 @@ class InferenceServer:
             return
         if out.n_clipped:
             self.latency.count("action_values_clipped", out.n_clipped)
+        if self.lockstep_release_ns is not None:
+            self._await_release(request_ns + self.lockstep_release_ns)
         publish(out)
         pub = self.now_ns()
         c = out.chunk
@@ -209,6 +221,17 @@ class InferenceServer:
         self.set_health("inference", OK, f"chunk {c.chunk_id}: obs->chunk {values[0][1]:.0f} ms")
         if self.prediction is not None:  # after the chunk is out: the rollout runs on its own thread
             self.prediction.offer(out)
+
+    def _await_release(self, t_ns: int) -> None:
+        """Lock-step: wait until the simulated clock reads t_ns (at most lockstep_stall_s of wall time, counted)."""
+        t0 = time.monotonic()
+        while self.now_ns() < t_ns:
+            if time.monotonic() - t0 > self.lockstep_stall_s:
+                self.latency.count("lockstep.stalls")
+                self.set_health("lockstep", WARN, f"published a chunk before the clock reached {t_ns / 1e9:.3f} s: "
+                                f"waited {self.lockstep_stall_s:g} s", sticky=True)
+                return
+            time.sleep(0.001)
 
     def latency_values(self) -> dict[str, Any]:
         """The node's extra /dextacwam/latency values."""

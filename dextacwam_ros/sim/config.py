@@ -33,6 +33,8 @@ class SimParams:
     max_ee_speed_mps: float = param(1.0, "the palm's target moves towards a commanded EE pose at most this fast")
     max_ee_angular_speed_rps: float = param(3.0, "... and turns at most this fast (rad/s)")
     publish_clock: bool = param(True, "publish the simulation time on /clock")
+    lockstep_participants: list[str] = param([""], "with lockstep: the nodes whose grants each step waits for "
+                                             "(core.lockstep; dextacwam-stack --lockstep sets them)")
     task: str = param("", "task whose success sim_node reports on /diagnostics (component task; sim/tasks.py); "
                       "push_hidden also hides the cube from the cameras and draws its start along a line; handover "
                       "starts it on the left hand's side",

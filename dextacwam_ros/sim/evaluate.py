@@ -1,7 +1,7 @@
 """dextacwam-sim-eval: evaluate a policy closed loop against the MuJoCo robot, one seeded episode after another.
 
     dextacwam-sim-eval --checkpoint C --task push --episodes N [--seed S] [--out DIR] [--synchronous] [--switch-policy P]
-                       [--sim-time] [--max-s T]
+                       [--sim-time] [--lockstep L] [--max-s T]
     dextacwam-sim-eval --expert --task push --episodes N [--seed S] [--out DIR]       # the scripted reference
     python -m dextacwam_ros.sim.evaluate ...
 
@@ -118,6 +118,7 @@ class EvalProbe:
             self.latency_t: dict[str, float] = {}
             self.poses: dict[str, dict[int, np.ndarray]] = {h: {} for h in self.lay.hands}
             self.frames_raw: list[bytes] = []
+            self.digests: dict[int, str] = {}  # header stamp -> SHA-1 of the image data, every frame received
             self.n_camera = 0
             self.expert: tuple | None = None  # (plan, t_start_ns, hold poses) while an expert episode runs
             self.commanded = False  # the executor has published an EE target
@@ -184,7 +185,15 @@ class EvalProbe:
                     del d[k]
 
     def _on_camera(self, raw: bytes) -> None:
+        import hashlib
+
+        from rclpy.serialization import deserialize_message
+        from sensor_msgs.msg import Image
+
+        msg = deserialize_message(raw, Image)
+        digest = hashlib.sha1(bytes(msg.data)).hexdigest()
         with self.lock:
+            self.digests[int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)] = digest
             if self.n_camera % CAMERA_EVERY == 0:
                 self.frames_raw.append(bytes(raw))
             self.n_camera += 1
@@ -255,6 +264,7 @@ def stack_overrides(a: argparse.Namespace, report: Path) -> dict[str, list[str]]
     argv += ["--synchronous"] if a.synchronous else []
     argv += ["--switch-policy", a.switch_policy] if a.switch_policy else []
     argv += ["--sim-time"] if a.sim_time else []
+    argv += ["--lockstep", f"{a.lockstep:g}", "--sim"] if a.lockstep else []
     for p in a.param:
         argv += ["-p", p]
     return bringup.node_overrides(bringup.parse_args(argv))
@@ -279,6 +289,7 @@ def run_episode(a: argparse.Namespace, camera: str, index: int, seed: int, ep_di
                                   check_model=not a.expert)
     status, note = "timeout", ""
     frames: list = []
+    digests: dict[int, str] = {}
     try:
         for name in names:
             b.start(name)
@@ -300,7 +311,7 @@ def run_episode(a: argparse.Namespace, camera: str, index: int, seed: int, ep_di
             wait(probe.executor_listens, a.ready_timeout, "executor_node subscribing to the chunks")
         else:
             wait(lambda: probe.ready, a.ready_timeout, "inference_node ready")
-        b.start("sim_node", bringup.sim_params(seed, a.task))
+        b.start("sim_node", bringup.sim_params(seed, a.task, names if a.lockstep else None))
         t_sim = time.monotonic()
         wait(lambda: probe.common_pose() is not None and probe.sim_value("frames") > 0, a.start_timeout, "sim_node publishing")
         # every ingestion node passes the sim's data on: a participant that never matched the sim's publishers (seen
@@ -319,7 +330,8 @@ def run_episode(a: argparse.Namespace, camera: str, index: int, seed: int, ep_di
             plan = make_plan(a.task, cube, {h: hold[h][:3, 3] for h in lay.hands}, tuple(lay.hands))
             probe.start_expert(plan, t_start, hold)
         max_frames = int(round(a.max_s * lay.rate_hz))
-        wall_limit = a.start_timeout + 4.0 * a.max_s + 60.0  # a guard only: the limit is in simulated time
+        # a guard only: the limit is in simulated time (which in lock-step runs as fast as the stack computes)
+        wall_limit = a.start_timeout + (40.0 if a.lockstep else 4.0) * a.max_s + 60.0
         while True:
             if (why := dead()):
                 status, note = "error", why
@@ -345,6 +357,8 @@ def run_episode(a: argparse.Namespace, camera: str, index: int, seed: int, ep_di
             time.sleep(0.05)
         values = probe.values()
         frames = probe.frames()
+        with probe.lock:
+            digests = dict(probe.digests)
     except EpisodeError as exc:
         status, note = "error", str(exc)
         values = probe.values()
@@ -354,6 +368,7 @@ def run_episode(a: argparse.Namespace, camera: str, index: int, seed: int, ep_di
         note = "; ".join(x for x in (note, stopped) if x)
     ep = R.episode_from_counters(index, seed, values, lay.rate_hz, status, time.monotonic() - t_wall, note)
     (ep_dir / "latency_values.json").write_text(json.dumps(values, indent=1, sort_keys=True))
+    (ep_dir / "frame_digests.json").write_text(json.dumps(frame_digests(digests, values, lay)))
     return ep, frames_rel(frames, values, lay)
 
 
@@ -381,6 +396,13 @@ class EpisodeError(RuntimeError):
     """The stack did not come up or a process died: the episode is recorded as an error."""
 
 
+def frame_digests(digests: dict[int, str], values: dict, lay: Any) -> dict[str, str]:
+    """{sim frame number: SHA-1 of the camera image} of every frame the probe received: two runs of one seed are
+    the same episode where these agree (benchmarks/bench_lockstep.py)."""
+    origin = R.counter(values, "sim_node", "stamp_origin_ns", 0)
+    return {str(int(round((t - origin) / lay.period_ns))): d for t, d in sorted(digests.items())}
+
+
 def frames_rel(frames: list[tuple[int, np.ndarray]], values: dict, lay: Any) -> list[tuple[float, np.ndarray]]:
     """(simulated s since the first command, RGB) for each kept frame (since the sim's start when no command came)."""
     origin = R.counter(values, "sim_node", "stamp_origin_ns", 0)
@@ -391,7 +413,8 @@ def frames_rel(frames: list[tuple[int, np.ndarray]], values: dict, lay: Any) -> 
 # ---- the run ----------------------------------------------------------------------------------------------------
 def variant_name(a: argparse.Namespace) -> str:
     base = "expert" if a.expert else ("synchronous" if a.synchronous else "async")
-    return f"{base}, {a.switch_policy}" if a.switch_policy else base
+    base = f"{base}, {a.switch_policy}" if a.switch_policy else base
+    return f"{base}, lock-step {a.lockstep * 1e3:.0f} ms" if a.lockstep else base
 
 
 def evaluate(a: argparse.Namespace) -> dict[str, Any]:
@@ -523,6 +546,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--sim-time", action="store_true",
                     help="every stack node on use_sim_time, driven by sim_node's /clock (dextacwam-stack --sim-time); "
                     "with -p sim_node:real_time_factor:=F the whole stack runs F x real time")
+    ap.add_argument("--lockstep", type=float, default=0.0, metavar="SECONDS",
+                    help="lock-step on /clock (dextacwam-stack --lockstep): the sim steps only when the stack is done "
+                    "with each frame, every chunk plays SECONDS after its observation; the same on any machine")
     ap.add_argument("--expert", action="store_true", help="no model: the task's scripted plan as chunks through the executor")
     ap.add_argument("--max-s", type=float, default=10.0, help="simulated seconds after the first command before an episode fails")
     ap.add_argument("--start-timeout", type=float, default=90.0,
@@ -542,6 +568,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         ap.error("--episodes must be >= 1")
     if a.expert and (a.synchronous or a.checkpoint):
         ap.error("--expert runs no model: no --checkpoint or --synchronous")
+    if a.expert and a.lockstep:
+        ap.error("--lockstep needs the inference node's grants: not with --expert")
+    if a.lockstep:
+        a.sim_time = True
     return a
 
 
