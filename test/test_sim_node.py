@@ -143,3 +143,101 @@ def test_sim_node_publishes_the_robot_topics_and_follows_an_ee_target() -> None:
     stopped = [ln for ln in out.splitlines() if "stopped after" in ln]
     print(f"\nreceived {counts}\n{stopped}")
     assert stopped and "'refused_nonfinite': 0" not in stopped[0], out[-3000:]  # the NaN targets were counted
+
+
+def test_lockstep_sim_node_steps_only_on_grants_and_a_missing_grant_is_a_counted_stall() -> None:
+    """lockstep:=true with this test as the one participant: the world publishes a frame only after the grant of
+    the one before; without a grant it stands still, until lockstep_stall_s has passed, then steps once and
+    counts the stall (never a hung world)."""
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.executors import SingleThreadedExecutor
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import Image, JointState
+    from std_msgs.msg import Header
+
+    from dextacwam_ros.core.lockstep import encode_grant
+    from dextacwam_ros.nodes.common import DIAG_QOS, LOCKSTEP_QOS, SENSOR_QOS, STATE_QOS
+
+    stall_s = 8.0  # far longer than the 1.5 s without a grant below, even on a loaded machine
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    node = rclpy.create_node("lockstep_test_participant", context=ctx)
+    lock = threading.Lock()
+    clocks: list[int] = []
+    stalls: list[float] = []
+
+    def on_clock(msg: Clock) -> None:
+        with lock:
+            clocks.append(ma.time_to_ns(msg.clock))
+
+    def on_latency(msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            if st.hardware_id == "sim_node":
+                vals = {kv.key: kv.value for kv in st.values}
+                if "lockstep_stalls" in vals:
+                    with lock:
+                        stalls.append(float(vals["lockstep_stalls"]))
+
+    # sim_node starts once every topic it publishes has a subscriber: stand in for the stack's
+    for topic in [LAY.topic("camera_raw", view=LAY.cameras[0]), *LAY.tactile_topics().values()]:
+        node.create_subscription(Image, topic, lambda m: None, SENSOR_QOS)
+    node.create_subscription(JointState, LAY.topic("joint_states"), lambda m: None, STATE_QOS)
+    for h in LAY.hands:
+        node.create_subscription(PoseStamped, LAY.topic("ee_pose", hand=h), lambda m: None, STATE_QOS)
+    node.create_subscription(Clock, "/clock", on_clock, 10)
+    node.create_subscription(DiagnosticArray, LAY.topic("latency"), on_latency, DIAG_QOS)
+    grants = node.create_publisher(Header, LAY.topic("lockstep"), LOCKSTEP_QOS)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    stop = threading.Event()
+    spinner = threading.Thread(target=lambda: [ex.spin_once(timeout_sec=0.05) for _ in iter(stop.is_set, True)])
+    spinner.start()
+    cmd = [sys.executable, "-m", "dextacwam_ros.nodes.sim_node", "--ros-args", "-p", "seed:=2",
+           "-p", "camera_height:=96", "-p", "camera_width:=128", "-p", "lockstep:=true",
+           "-p", "lockstep_participants:=['executor_node']", "-p", f"lockstep_stall_s:={stall_s}",
+           "-p", "real_time_factor:=100.0"]
+    env = dict(os.environ, **{PARENT_PID_ENV: str(os.getpid())})
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True)
+
+    def frames() -> list[int]:
+        with lock:
+            return sorted(set(clocks))
+
+    def wait(pred, timeout_s: float, what: str) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not pred():
+            assert proc.poll() is None, proc.communicate()[0][-3000:]
+            assert time.monotonic() < deadline, f"timed out waiting for {what}: clocks {frames()[-5:]}"
+            time.sleep(0.02)
+
+    def grant(t_ns: int) -> None:
+        grants.publish(Header(stamp=ma.ns_to_time(t_ns), frame_id=encode_grant("executor_node", 0)))
+
+    try:
+        wait(lambda: len(frames()) >= 2, 120, "the origin and the first frame")  # origin, then frame 1 ungranted
+        origin, first = frames()[0], frames()[1]
+        period = LAY.period_ns
+        assert first - origin == period
+        for k in range(1, 6):  # each grant lets the world take exactly one step
+            grant(origin + k * period)
+            wait(lambda k=k: frames()[-1] >= origin + (k + 1) * period, 60, f"frame {k + 1}")
+        time.sleep(1.5)  # no grant for well under lockstep_stall_s: the world stands still
+        assert frames()[-1] == origin + 6 * period, [(t - origin) / period for t in frames()[-4:]]
+        wait(lambda: frames()[-1] >= origin + 7 * period, stall_s + 60, "the step after a stall")
+        wait(lambda: bool(stalls) and stalls[-1] >= 1, 30, "the stall on /dextacwam/latency")
+    finally:
+        stop.set()
+        spinner.join(timeout=5)
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGINT)
+        try:
+            proc.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()

@@ -7,9 +7,11 @@ clamped per tick, held when no valid chunk covers now. Each chunk's anchor is th
 pose interpolated at the chunk's observation time t0 (core.pose_history), the same function the
 inference node used to build the state, so T_abs = T_anchor . T_rel uses ONE anchor per chunk.
 
-With `lockstep` (core.lockstep.ExecutorGate) a tick waits for the inference node's grant of the frame before
-it and for every chunk that grant announces; a chunk observed at t0 is held back and offered at the tick at
-t0 + lockstep_latency_s (whole frames); each tick, once done, grants its time to sim_node.
+With `lockstep` (core.lockstep.ExecutorGate) a tick waits for the frame's measured state (EE poses, joint
+states), for the inference node's grant of the frame before it and for every chunk that grant announces; a
+chunk observed at t0 is held back and offered at the tick at t0 + lockstep_latency_s (whole frames); each
+tick, once done, grants its time to sim_node with its count of ticks that published a command. The measured
+state is then timed by its stamp, not by its arrival.
 """
 
 from __future__ import annotations

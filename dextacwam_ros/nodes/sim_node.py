@@ -50,6 +50,7 @@ class SimNode(StackNode):
         self.barrier = Barrier(participants) if self.ls.lockstep else None
         self._granted = threading.Event()
         self.cmd_parts = dict.fromkeys(["hand", *self.layout.hands], 0)  # lock-step: command messages per part
+        self.cmd_given_up = 0  # lock-step: announced command ticks a stall went on without
         self.lockstep_wait_s = 0.0
         self.lockstep_stalls = 0
         self.sim = SimRobot(p, lay)
@@ -133,7 +134,7 @@ class SimNode(StackNode):
         if self.barrier is None or "executor_node" not in self.barrier.received:
             return
         self.cmd_parts[part] += 1
-        self.barrier.received["executor_node"] = min(self.cmd_parts.values())
+        self.barrier.received["executor_node"] = min(self.cmd_parts.values()) + self.cmd_given_up
         self._granted.set()
 
     # -- lock-step ----------------------------------------------------------------------------------
@@ -153,6 +154,11 @@ class SimNode(StackNode):
                 self.set_health("lockstep", ma.WARN, f"went on after {self.ls.lockstep_stall_s:g} s waiting for {what}: "
                                 f"{waiting}", sticky=True)
                 self.lockstep_wait_s += time.monotonic() - t0
+                if self.barrier is not None and "executor_node" in self.barrier.received:  # not again at every frame
+                    with self._lock:
+                        missing = self.barrier.announced["executor_node"] - self.barrier.received["executor_node"]
+                        self.cmd_given_up += max(0, missing)
+                        self.barrier.received["executor_node"] += max(0, missing)
                 return True
             self._granted.wait(0.01)
             self._granted.clear()
