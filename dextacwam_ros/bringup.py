@@ -501,6 +501,10 @@ def run(a: argparse.Namespace) -> int:
         report["run"]["mode"] = "synchronous" if a.synchronous else "async"
         a.report.write_text(json.dumps(report, indent=1))
         print_report({k: report[k] for k in ("summary", "run", "processes")})
+        from dextacwam_ros.core.run_report import advice
+
+        for line in advice(report):
+            print(f"[bringup] {line}", flush=True)
     return rc
 
 

@@ -78,3 +78,16 @@ def test_holding_after_playing_turns_error_after_error_after_s():
     assert h.status(ExecStatus.HOLDING_EXHAUSTED, None, P + 200_000_000)[0] == ERROR
     assert h.status(ExecStatus.PLAYING, 4, 2 * 10**9)[0] == OK
     assert h.status(ExecStatus.HOLDING_EXHAUSTED, None, 2 * 10**9 + P)[0] == WARN  # the hold timer restarted
+
+
+def test_advice_names_a_run_whose_every_chunk_was_refused_as_too_old() -> None:
+    from dextacwam_ros.core.run_report import advice
+
+    report = {"summary": {"chunks_published": 4.0, "chunks_rejected": 4.0, "obs_to_chunk_ms.p50": 1731.8},
+              "run": {"commands": 0}, "nodes": {"executor_node": {"rejected.TOO_OLD": "4.000"}}}
+    (line,) = advice(report)
+    assert "refused every chunk (4 of 4)" in line and "4 of them as older than max_chunk_age_s" in line
+    assert "1731.8 ms" in line and "--sim-time --rate 0.5" in line
+    assert advice({**report, "run": {"commands": 12}}) == []  # commands went out: nothing to say
+    assert advice({**report, "summary": {**report["summary"], "chunks_rejected": 1.0}}) == []
+    assert advice({"summary": {}, "run": {}}) == []  # a run that published no chunk says so elsewhere

@@ -188,3 +188,20 @@ def _num(v: Any) -> float | None:
         return None
     return None if math.isnan(f) else round(f, 3)
 
+
+
+def advice(report: dict[str, Any]) -> list[str]:
+    """What the reader of a report should know first, as sentences (the bring-up prints them after the report):
+    a stack that published chunks but commanded nothing, because the executor refused every chunk."""
+    summary, run = report.get("summary", {}), report.get("run", {})
+    published, rejected = summary.get("chunks_published") or 0, summary.get("chunks_rejected") or 0
+    if run.get("commands", 0) or not published or rejected < published:
+        return []
+    ex = report.get("nodes", {}).get("executor_node", {})
+    too_old = _num(ex.get("rejected.TOO_OLD")) or 0
+    line = f"no command: the executor refused every chunk ({rejected:g} of {published:g})"
+    if too_old:
+        line += (f", {too_old:g} of them as older than max_chunk_age_s on arrival (obs -> chunk p50 "
+                 f"{summary.get('obs_to_chunk_ms.p50')} ms): this CPU is too slow for the model at real time; run the "
+                 "stack on simulated time at a lower rate (--sim-time --rate 0.5, docs/benchmarks.md \"Slower CPUs\")")
+    return [line]
