@@ -81,7 +81,8 @@ def section(a: argparse.Namespace) -> str:
              "and real time. An episode's frames are compared by the SHA-1 of each kept camera image (every 10th frame) "
              "with the same sim frame number.", "",
              "| run | seed | status | sim frames | wall s per sim s | obs -> first command, sim ms (p50 / max) | "
-             "lock-step stalls | chunks | goal distance (m) |", "|---|---:|---|---:|---:|---|---:|---:|---:|"]
+             "lock-step stalls | chunks | goal distance (m) | stacks run again (did not come up) |",
+             "|---|---:|---|---:|---:|---|---:|---:|---:|---:|"]
     vals: dict[tuple[str, int], tuple[dict, dict]] = {}
     for name, rep in reports.items():
         for ep in rep["episodes"]:
@@ -95,7 +96,8 @@ def section(a: argparse.Namespace) -> str:
             rtf = float(sim.get("real_time_factor", "nan"))
             lines.append(f"| {name} | {ep['seed']} | {ep['status']} | {frames} | {1 / rtf if rtf > 0 else float('nan'):.2f} | "
                          f"{float(ex.get('obs_to_command_ms.p50', 'nan')):.1f} / {float(ex.get('obs_to_command_ms.max', 'nan')):.1f} | "
-                         f"{sim.get('lockstep_stalls', '-')} | {ep['chunks']} | {ep.get('goal_error_m')} |")
+                         f"{sim.get('lockstep_stalls', '-')} | {ep['chunks']} | {ep.get('goal_error_m')} | "
+                         f"{ep.get('restarts', 0)} |")
     lines += ["", "Quiet against loaded, per seed (frames both runs kept; identical; the first that differs):", "",
               "| mode | seed | frames compared | identical | first difference (sim frame) |", "|---|---:|---:|---:|---:|"]
     same = {}

@@ -81,6 +81,11 @@ def test_inference_grant_holds_the_world_one_frame_short_of_the_playing_tick() -
     assert g.grant(7 * P, in_flight_req=6 * P) == 7 * P
     assert g.grant(8 * P, in_flight_req=6 * P) is None  # the world stands at 8P until the chunk is out
     assert g.grant(8 * P, in_flight_req=None) == 8 * P
+    # a request whose observation is not assembled yet (latents awaited) holds the world at its own frame
+    g2 = InferenceGrant(n_frames=3, period_ns=P)
+    assert g2.grant(4 * P, in_flight_req=None) == 4 * P
+    assert g2.grant(5 * P, in_flight_req=5 * P, assembled=False) is None
+    assert g2.grant(5 * P, in_flight_req=5 * P, assembled=True) == 5 * P
 
 
 def test_executor_gate_plays_a_chunk_from_its_due_tick_and_waits_for_announced_chunks() -> None:
@@ -118,6 +123,8 @@ class World:
         self.inf_tactile: int | None = None
         self.in_flight: int | None = None
         self.compute_done: float | None = None
+        self.assembled_at = 0.0
+        self.frame_at_assembly: list[tuple[int, int]] = []  # (request, world frame time when assembled)
         self.chunk_t0: int | None = None
         # executor_node
         self.eg = ExecutorGate(n, P)
@@ -169,13 +176,17 @@ class World:
             self.send("chunk", "executor_node", (self.in_flight,))
             self.ig.chunks += 1
             self.in_flight = self.compute_done = None
+        if self.in_flight is not None and self.t >= self.assembled_at and (
+                not self.frame_at_assembly or self.frame_at_assembly[-1][0] != self.in_flight):
+            self.frame_at_assembly.append((self.in_flight, self.frame * P))  # the world's frame when it is made
         if not self.ig.decide_at(now, self.inf_inputs, self.inf_tactile, self.tactile):
             return
         # the scheduler: a new chunk once the current one is 20 frames old
         if self.in_flight is None and (self.chunk_t0 is None or now >= self.chunk_t0 + 20 * P):
             self.in_flight = now
-            self.compute_done = self.t + self.rng.uniform(0.01, 0.6)
-        g = self.ig.grant(now, self.in_flight)
+            self.assembled_at = self.t + self.rng.uniform(0.0, 0.3)  # the latents come back, the observation is made
+            self.compute_done = self.assembled_at + self.rng.uniform(0.01, 0.6)
+        g = self.ig.grant(now, self.in_flight, assembled=self.in_flight is None or self.t >= self.assembled_at)
         if g is not None:
             self.grant("inference_node", g, self.ig.chunks)
 
@@ -239,3 +250,5 @@ def test_protocol_plays_every_chunk_exactly_n_frames_after_its_observation(seed:
     assert w.ticks == [P * k for k in range(1, len(w.ticks) + 1)]
     assert len(w.ticks) >= 235
     assert w.world_stepped_in_flight == []
+    # every observation was made while the world still stood at its request's frame
+    assert len(w.frame_at_assembly) >= 5 and all(t_req == t_world for t_req, t_world in w.frame_at_assembly)

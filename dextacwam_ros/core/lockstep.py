@@ -12,9 +12,10 @@ the machine is:
   hand stack, or withheld and counted);
 - inference_node grants t once it holds every input stamped t (each camera's vision frame, the joint
   states, both EE poses and, with a tactile model, tactile_node's grant of t) and has made the request
-  decision at t. While a request made at t_req is in flight it grants t_req + (n - 2) P, n = the latency in
-  frames (`latency_frames`), so the world stops one frame before the tick that is to play the chunk; once
-  the chunk is out it grants again, with its count of published chunks;
+  decision at t. While a request made at t_req waits for its observation it grants nothing past t_req - P;
+  once the observation is assembled, t_req + (n - 2) P, n = the latency in frames (`latency_frames`), so the
+  world stops one frame before the tick that is to play the chunk; once the chunk is out it grants again,
+  with its count of published chunks;
 - executor_node ticks at t only when it has the measured state of t (the EE poses and joint states its hold
   and blends start from), inference_node's grant of t - P and as many chunks as that grant announces; it
   plays a chunk from the tick at t0 + n P (t0: its observation time) and not before, and grants t after the
@@ -142,9 +143,14 @@ class InferenceGrant:
             return False
         return not tactile or (tactile_until is not None and tactile_until >= now)
 
-    def grant(self, now: int, in_flight_req: int | None) -> int | None:
-        """The grant after the decision at `now` (None: nothing new to grant)."""
-        g = now if in_flight_req is None else min(now, self.in_flight_limit(in_flight_req))
+    def grant(self, now: int, in_flight_req: int | None, assembled: bool = True) -> int | None:
+        """The grant after the decision at `now` (None: nothing new to grant). Until the request's observation is
+        assembled (assembled=False: its latents awaited) the world stays at the request's frame, so that the
+        observation is that frame's whatever the machine's speed (a vision-only model takes the newest frames)."""
+        if in_flight_req is None:
+            g = now
+        else:
+            g = min(now, self.in_flight_limit(in_flight_req) if assembled else in_flight_req - self.period)
         if self.last is not None and g <= self.last:
             return None
         self.last = g

@@ -183,7 +183,7 @@ class InferenceNode(StackNode):
         self._decide(now)
         if self.server.gate.in_flight() != in_flight:
             self._ls_since = time.monotonic()  # a new request: the stall clock starts again
-        g = self.lgrant.grant(now, self.server.gate.in_flight())
+        g = self.lgrant.grant(now, self.server.gate.in_flight(), assembled=self.server.gate.pending() is None)
         if g is not None:
             self.publish_grant(self.pub_grant, g, self.lgrant.chunks)
             self._ls_since = time.monotonic()
