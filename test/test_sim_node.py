@@ -27,10 +27,48 @@ N_MIN = 10
 pytestmark = pytest.mark.timeout(240)  # liveness bound only: a loaded machine starts nodes slowly
 
 
+def _spin(node, ctx) -> tuple:
+    """(executor, stop event, thread) spinning this test's listener node until stop is set."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    stop = threading.Event()
+    spinner = threading.Thread(target=lambda: [ex.spin_once(timeout_sec=0.05) for _ in iter(stop.is_set, True)])
+    spinner.start()
+    return ex, stop, spinner
+
+
+def _start_sim_node(*params: str) -> subprocess.Popen:
+    """sim_node at a small camera size with the given `name:=value` parameters; output piped."""
+    cmd = [sys.executable, "-m", "dextacwam_ros.nodes.sim_node", "--ros-args",
+           *(a for p in ("camera_height:=96", "camera_width:=128", *params) for a in ("-p", p))]
+    env = dict(os.environ, **{PARENT_PID_ENV: str(os.getpid())})
+    return subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True)
+
+
+def _teardown(node, ctx, ex, stop: threading.Event, spinner: threading.Thread, proc: subprocess.Popen) -> str:
+    """This process's node goes before sim_node leaves (stack_harness.teardown); sim_node's output."""
+    stop.set()
+    spinner.join(timeout=5)
+    ex.shutdown()
+    node.destroy_node()
+    import rclpy
+
+    rclpy.try_shutdown(context=ctx)
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGINT)
+    try:
+        return proc.communicate(timeout=30)[0]
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        return proc.communicate()[0]
+
+
 def test_sim_node_publishes_the_robot_topics_and_follows_an_ee_target() -> None:
     import rclpy
     from geometry_msgs.msg import PoseStamped
-    from rclpy.executors import SingleThreadedExecutor
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import Image, JointState
 
@@ -74,17 +112,8 @@ def test_sim_node_publishes_the_robot_topics_and_follows_an_ee_target() -> None:
         qos = SENSOR_QOS if cls is Image else STATE_QOS
         node.create_subscription(cls, topic, lambda m, t=topic: on_msg(t, m), qos)
     target_pub = node.create_publisher(PoseStamped, LAY.topic("ee_target", hand=LAY.hands[0]), COMMAND_QOS)
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
-    stop = threading.Event()
-    spinner = threading.Thread(target=lambda: [ex.spin_once(timeout_sec=0.05) for _ in iter(stop.is_set, True)])
-    spinner.start()
-    cmd = [sys.executable, "-m", "dextacwam_ros.nodes.sim_node", "--ros-args", "-p", "seed:=4",
-           "-p", "camera_height:=96", "-p", "camera_width:=128"]
-    env = dict(os.environ, **{PARENT_PID_ENV: str(os.getpid())})
-    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            start_new_session=True)
-    out = ""
+    ex, stop, spinner = _spin(node, ctx)
+    proc = _start_sim_node("seed:=4")
     try:
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and not all(len(got[t]) >= N_MIN for t in types):
@@ -126,18 +155,7 @@ def test_sim_node_publishes_the_robot_topics_and_follows_an_ee_target() -> None:
         assert np.linalg.norm(last[:3, 3] - T[:3, 3]) < 0.01, (last[:3, 3], T[:3, 3])
         assert np.all(np.isfinite(last))
     finally:
-        stop.set()  # this process's node goes before sim_node leaves (stack_harness.teardown)
-        spinner.join(timeout=5)
-        ex.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown(context=ctx)
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGINT)
-        try:
-            out = proc.communicate(timeout=30)[0]
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            out = proc.communicate()[0]
+        out = _teardown(node, ctx, ex, stop, spinner, proc)
     assert proc.returncode == 0, out[-3000:]
     assert "Traceback" not in out and "terminate called" not in out, out[-3000:]
     stopped = [ln for ln in out.splitlines() if "stopped after" in ln]
@@ -152,7 +170,6 @@ def test_lockstep_sim_node_steps_only_on_grants_and_a_missing_grant_is_a_counted
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PoseStamped
-    from rclpy.executors import SingleThreadedExecutor
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import Image, JointState
     from std_msgs.msg import Header
@@ -189,18 +206,9 @@ def test_lockstep_sim_node_steps_only_on_grants_and_a_missing_grant_is_a_counted
     node.create_subscription(Clock, "/clock", on_clock, 10)
     node.create_subscription(DiagnosticArray, LAY.topic("latency"), on_latency, DIAG_QOS)
     grants = node.create_publisher(Header, LAY.topic("lockstep"), LOCKSTEP_QOS)
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
-    stop = threading.Event()
-    spinner = threading.Thread(target=lambda: [ex.spin_once(timeout_sec=0.05) for _ in iter(stop.is_set, True)])
-    spinner.start()
-    cmd = [sys.executable, "-m", "dextacwam_ros.nodes.sim_node", "--ros-args", "-p", "seed:=2",
-           "-p", "camera_height:=96", "-p", "camera_width:=128", "-p", "lockstep:=true",
-           "-p", "lockstep_participants:=['executor_node']", "-p", f"lockstep_stall_s:={stall_s}",
-           "-p", "real_time_factor:=100.0"]
-    env = dict(os.environ, **{PARENT_PID_ENV: str(os.getpid())})
-    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            start_new_session=True)
+    ex, stop, spinner = _spin(node, ctx)
+    proc = _start_sim_node("seed:=2", "lockstep:=true", "lockstep_participants:=['executor_node']",
+                           f"lockstep_stall_s:={stall_s}", "real_time_factor:=100.0")
 
     def frames() -> list[int]:
         with lock:
@@ -229,15 +237,4 @@ def test_lockstep_sim_node_steps_only_on_grants_and_a_missing_grant_is_a_counted
         wait(lambda: frames()[-1] >= origin + 7 * period, stall_s + 60, "the step after a stall")
         wait(lambda: bool(stalls) and stalls[-1] >= 1, 30, "the stall on /dextacwam/latency")
     finally:
-        stop.set()
-        spinner.join(timeout=5)
-        ex.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown(context=ctx)
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGINT)
-        try:
-            proc.communicate(timeout=30)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.communicate()
+        _teardown(node, ctx, ex, stop, spinner, proc)
