@@ -135,7 +135,7 @@ def render(calls: list[tuple[str, tuple[float, float, float]]], idle: list[tuple
         "",
         "Measured by `.venv/bin/python -m benchmarks.bench_core --write docs/benchmarks.md` on "
         f"{platform.machine()} ({os.cpu_count()} cores), Python {platform.python_version()}, "
-        f"load average {load[0]:.1f} at the end of the run. The machine was shared with other agents' jobs "
+        f"load average {load[0]:.1f} at the end of the run. The machine was shared with other jobs "
         "(concurrent load), so maxima and p99 include their interference.",
         "",
         "Per-call cost of the ROS-free parts the nodes call (wall time, microseconds):",

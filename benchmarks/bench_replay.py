@@ -165,7 +165,7 @@ def render(results: list[dict[str, Any]], reader: dict[str, float], gen_s: float
         f"Measured by `python -m benchmarks.bench_replay` on `{bag.relative_to(ROOT) if bag.is_relative_to(ROOT) else bag}` "
         f"({size_mb:.1f} MB, {reader['messages']} messages, {reader['mbytes']:.0f} MB of raw CDR: 3 rgb8 240x320 cameras, "
         "10 mono8 240x320 tactile streams, joints, poses, commands, wrenches at 30 Hz). This machine: 2 shared cores, "
-        f"**figures taken under concurrent load from other agents** (load average {load_before} before, {load_after} after). "
+        f"**figures taken under concurrent load from other jobs** (load average {load_before} before, {load_after} after). "
         "Lateness = time the message was handed to `publish()` minus its due time on the replay timeline; bag_replay "
         "(defaults: publishing thread at SCHED_FIFO 30) runs as its own process, a subscriber to every topic in another, "
         "Fast DDS LARGE_DATA on localhost.", "",
