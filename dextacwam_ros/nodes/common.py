@@ -177,6 +177,12 @@ class StackNode(Node):
 
         pub.publish(Header(stamp=ma.ns_to_time(int(t_ns)), frame_id=encode_grant(self.config_key, chunks)))
 
+    def lockstep_stall(self, stall_s: float, what: str) -> None:
+        """A lock-step wait that went on after stall_s of wall time without what it waited for: counted as
+        `lockstep.stalls`, WARN on component lockstep (the episode is no longer exact)."""
+        self.latency.count("lockstep.stalls")
+        self.set_health("lockstep", ma.WARN, f"went on after {stall_s:g} s waiting for {what}", sticky=True)
+
     def lockstep_subscription(self, on_grant: Any) -> Any:
         """on_grant(node, t_ns, chunks) for every readable grant; an unreadable one is counted and reported."""
         from std_msgs.msg import Header

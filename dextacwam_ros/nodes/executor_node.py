@@ -145,8 +145,7 @@ class ExecutorNode(StackNode):
             if time.monotonic() - since <= self.ls.lockstep_stall_s:
                 return True
             self.gate.announced = self.gate.received  # go on without it: counted, the episode is not exact
-        self.latency.count("lockstep.stalls")
-        self.set_health("lockstep", ma.WARN, f"went on after {self.ls.lockstep_stall_s:g} s waiting for {why}", sticky=True)
+        self.lockstep_stall(self.ls.lockstep_stall_s, why)
         return False
 
     def _offer_due(self, t_tick: int) -> None:

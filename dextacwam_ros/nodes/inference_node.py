@@ -159,10 +159,6 @@ class InferenceNode(StackNode):
             with self._ls_lock:
                 self.tactile_granted = t_ns if self.tactile_granted is None else max(self.tactile_granted, t_ns)
 
-    def _stall(self, why: str) -> None:
-        self.latency.count("lockstep.stalls")
-        self.set_health("lockstep", ma.WARN, f"went on after {self.ls.lockstep_stall_s:g} s waiting for {why}", sticky=True)
-
     def _tick_lockstep(self, now: int) -> None:
         """Lock-step: decide at `now` once its inputs are here, then grant what the decision allows."""
         assert self.lgrant is not None
@@ -175,9 +171,9 @@ class InferenceNode(StackNode):
         if not self.lgrant.decide_at(now, self.server.inputs.inputs_until(), tactile_until, self.server.has_tactile):
             if not stalled:
                 return
-            self._stall(f"the inputs of {now / 1e9:.3f} s")
+            self.lockstep_stall(self.ls.lockstep_stall_s, f"the inputs of {now / 1e9:.3f} s")
         if stalled and self.server.gate.abandon():  # simulated time stands still: the latent timeout cannot pass
-            self._stall("the tactile latents of the request")
+            self.lockstep_stall(self.ls.lockstep_stall_s, "the tactile latents of the request")
             self.server.refuse(ObservationIncomplete("tactile_latent", "STALE", "lock-step: no latents"))
         in_flight = self.server.gate.in_flight()
         self._decide(now)

@@ -52,7 +52,6 @@ class SimNode(StackNode):
         self.cmd_parts = dict.fromkeys(["hand", *self.layout.hands], 0)  # lock-step: command messages per part
         self.cmd_given_up = 0  # lock-step: announced command ticks a stall went on without
         self.lockstep_wait_s = 0.0
-        self.lockstep_stalls = 0
         self.sim = SimRobot(p, lay)
         self._lock = threading.Lock()  # commands (spin thread) vs stepping (sim thread)
         self.pub_cam = {v: self.create_publisher(Image, lay.topic("camera_raw", view=v), SENSOR_QOS) for v in self.sim.cameras}
@@ -149,10 +148,7 @@ class SimNode(StackNode):
                 self.lockstep_wait_s += time.monotonic() - t0
                 return True
             if time.monotonic() - t0 > self.ls.lockstep_stall_s:
-                self.lockstep_stalls += 1
-                self.latency.count("lockstep.stalls")
-                self.set_health("lockstep", ma.WARN, f"went on after {self.ls.lockstep_stall_s:g} s waiting for {what}: "
-                                f"{waiting}", sticky=True)
+                self.lockstep_stall(self.ls.lockstep_stall_s, f"{what}: {waiting}")
                 self.lockstep_wait_s += time.monotonic() - t0
                 if self.barrier is not None and "executor_node" in self.barrier.received:  # not again at every frame
                     with self._lock:
@@ -194,10 +190,7 @@ class SimNode(StackNode):
                 if not missing:
                     settle_until = time.monotonic() + LOCKSTEP_CLOCK_SETTLE_S
                 elif time.monotonic() - t0 > self.ls.lockstep_stall_s:
-                    self.lockstep_stalls += 1
-                    self.latency.count("lockstep.stalls")
-                    self.set_health("lockstep", ma.WARN, f"went on after {self.ls.lockstep_stall_s:g} s waiting for "
-                                    f"subscribers: {missing}", sticky=True)
+                    self.lockstep_stall(self.ls.lockstep_stall_s, f"subscribers: {missing}")
                     settle_until = time.monotonic()
             elif time.monotonic() >= settle_until:
                 self.lockstep_wait_s += time.monotonic() - t0
@@ -285,7 +278,7 @@ class SimNode(StackNode):
                 "episode": self.sim.episode, "task_success": int(self.task_success),
                 "task_success_frame": self.task_success_frame, "first_command_frame": self.first_command_frame,
                 "task_goal_error_m": round(self.task_goal_error_m, 4), "stamp_origin_ns": self.t0_ns,
-                **({"lockstep_wait_s": round(self.lockstep_wait_s, 2), "lockstep_stalls": self.lockstep_stalls}
+                **({"lockstep_wait_s": round(self.lockstep_wait_s, 2), "lockstep_stalls": self.latency.counter("lockstep.stalls")}
                    if self.barrier is not None else {}), **counters}
 
     def on_shutdown(self) -> None:
