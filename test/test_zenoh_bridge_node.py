@@ -139,6 +139,7 @@ def test_unexpected_keys_and_bad_payloads_are_dropped_counted_diagnosed_never_re
     r.listen("/test/back", IMAGE)
     z = zenoh_peer(pair["endpoint"])
     t0 = time.monotonic()
+    counts0 = {k: r.counter("zenoh_bridge_robot", k) for k in ("dropped_unexpected_key", "dropped_bad_payload")}
     try:
         def diag(kind, text):
             return any(d[2] == ma.ERROR and text in d[3] for d in r.diag_since(t0, f"zenoh_bridge_robot/zenoh_input/{kind}"))
@@ -156,8 +157,8 @@ def test_unexpected_keys_and_bad_payloads_are_dropped_counted_diagnosed_never_re
         ]:
             wait_for(lambda k=kind, t=text: diag(k, t), 15, f"diagnostic for {key}",
                      every=lambda k=key, p=payload: z.put(k, p))
-        wait_for(lambda: r.counter("zenoh_bridge_robot", "dropped_unexpected_key") >= 2
-                 and r.counter("zenoh_bridge_robot", "dropped_bad_payload") >= 2, 10, "drop counters")
+        wait_for(lambda: all(r.counter("zenoh_bridge_robot", k) - n0 >= 2 for k, n0 in counts0.items()),
+                 10, "drop counters")
         assert r.received(forces) == [] and r.received("/test/back") == []
         assert r.node.get_publishers_info_by_topic("/dextacwam/not_configured") == []
     finally:
@@ -177,14 +178,16 @@ def test_a_flood_on_one_key_is_cut_to_the_rate_counted_and_the_bridge_keeps_forw
         wait_for(lambda: len(r.received(forces)) >= 1, 20, "one sample through", every=lambda: z.put("dextacwam/action_chunk/forces", raw))
         time.sleep(1.5)  # the key's bucket refills
         before = len(r.received(forces))
+        flood0 = r.counter("zenoh_bridge_robot", "dropped_flood")  # a rerun shares the pair: count from here
         n, t0 = 3000, time.monotonic()
         for _ in range(n):
             z.put("dextacwam/action_chunk/forces", raw)
         burst_s = time.monotonic() - t0
         allowed = rate + rate * burst_s + 1  # a full bucket plus what refilled while the flood ran
-        wait_for(lambda: r.counter("zenoh_bridge_robot", "dropped_flood") >= n - allowed - 50, 20, "flood counted")
-        assert any(d[2] == ma.ERROR and "'dextacwam/action_chunk/forces'" in d[3]
-                   for d in r.diag_since(t0, "zenoh_bridge_robot/zenoh_input/flood"))
+        wait_for(lambda: r.counter("zenoh_bridge_robot", "dropped_flood") - flood0 >= n - allowed - 50, 20, "flood counted")
+        # /dextacwam/latency and /diagnostics go out one after the other: the counter may arrive first
+        wait_for(lambda: any(d[2] == ma.ERROR and "'dextacwam/action_chunk/forces'" in d[3]
+                             for d in r.diag_since(t0, "zenoh_bridge_robot/zenoh_input/flood")), 5, "flood diagnostic")
         time.sleep(1.0)
         assert len(r.received(forces)) - before <= allowed, (len(r.received(forces)) - before, allowed)
         # a peer that vanishes in the middle of a large message: the bridge lives and forwards the next one
