@@ -3,21 +3,27 @@ one closed loop against the MuJoCo robot on the same seeds, with the scripted ex
 
     python -m benchmarks.sim_ablation --recipe params/train_sim_push_hidden.yaml --run-dir runs/sim_push_hidden [--doc]
     python -m benchmarks.sim_ablation --run-dir runs/sim_push_hidden --from-report     # only regenerate the doc
+    python -m benchmarks.sim_ablation --recipe params/train_sim_push_hidden.yaml --conditions lockstep --doc
 
 The recipe is a `dextacwam-train-recipe` file whose episodes come from the sim (`episodes.source: sim`), plus an
 `ablation:` section: `variants` maps a variant name to its model-config overrides (as in benchmarks/ablation.py,
 whose training step this reuses: every variant on the same episodes and dataset, with the recipe's budget and
-seeds), `closed_loop` gives the evaluation (task, episodes, seed, max_s, and optionally real_time_factor, one
-factor or a list of them: below 1 the whole stack runs on sim_node's simulated time, `--sim-time`, so that a model
-that is slow on this CPU gets the latency of a faster machine; every factor is a condition of its own, with its own
-table and verdicts, run into RUN/closed_loop/<name>@rtf<F>/, and 1 into RUN/closed_loop/<name>/), and
-`stack_variants` runs a trained variant again with other `dextacwam-sim-eval` flags (e.g. `--synchronous`, the
-authors' infer-then-play client, or `--switch-policy rtc`; `real_time_factor` restricts one to some of the
-factors). Each trained variant, each stack variant and the expert then run `dextacwam-sim-eval` (every node of the
-stack, real DDS, sim_node judging the task) into RUN/closed_loop/<name>/. A variant's closed-loop report is reused
-while its checkpoint's content and the settings are unchanged (RUN/closed_loop/<variant>/ablation_key.json), so a
-rerun after an interruption redoes only what did not finish. Writes RUN/sim_ablation_report.json and, with --doc,
-the `sim-ablation` section of docs/results.md.
+seeds), `closed_loop` gives the evaluation (task, episodes, seed, max_s, and optionally real_time_factor, one factor
+or a list of them: below 1 the whole stack runs on sim_node's simulated time, `--sim-time`, so that a model that is
+slow on this CPU gets the latency of a faster machine; every factor is a condition of its own, with its own table
+and verdicts, run into RUN/closed_loop/<name>@rtf<F>/, and 1 into RUN/closed_loop/<name>/; `lockstep_s`, one latency
+or a list of them, adds a lock-step condition per latency, `dextacwam-sim-eval --lockstep L`, where the sim steps
+only when the stack is done with each frame, so that the result is the same on any machine, run into
+RUN/closed_loop/<name>@lockstep<L>/), and `stack_variants` runs a trained variant again with other
+`dextacwam-sim-eval` flags (e.g. `--synchronous`, the authors' infer-then-play client, or `--switch-policy rtc`;
+`real_time_factor` restricts one to some of the factors; it runs in a lock-step condition only where its own
+`lockstep_s` names it). Each trained variant, each stack variant and the expert then run `dextacwam-sim-eval` (every
+node of the stack, real DDS, sim_node judging the task) into RUN/closed_loop/<name>/. A variant's closed-loop report
+is reused while its checkpoint's content and the settings are unchanged
+(RUN/closed_loop/<variant>/ablation_key.json), so a rerun after an interruption redoes only what did not finish.
+Writes RUN/sim_ablation_report.json and, with --doc, the `sim-ablation` section of docs/results.md (the timed
+conditions) and the `sim-ablation-lockstep` section (the lock-step ones), each for the conditions of the run
+(`--conditions`).
 """
 
 from __future__ import annotations
@@ -51,12 +57,30 @@ def real_time_factors(cl: dict[str, Any]) -> list[float]:
     return out
 
 
+def lockstep_latencies(cl: dict[str, Any]) -> list[float]:
+    """The recipe's `closed_loop.lockstep_s` (or a stack variant's): one latency in seconds or a list (default none)."""
+    v = cl.get("lockstep_s", [])
+    out = [float(x) for x in (v if isinstance(v, list) else [v])]
+    if any(not 0.0 < x < 1.8 for x in out):  # below the chunk's 54 steps at 30 Hz
+        raise SystemExit(f"lockstep_s must be a latency in (0, 1.8) s or a list of them, got {v!r}")
+    return out
+
+
+def _settings(cl: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in cl.items() if k not in ("real_time_factor", "lockstep_s")}
+
+
 def at_factor(cl: dict[str, Any], factor: float) -> dict[str, Any]:
-    """The closed-loop settings of one condition, as its cache key holds them (no factor key at real time)."""
-    out = {k: v for k, v in cl.items() if k != "real_time_factor"}
+    """The closed-loop settings of one timed condition, as its cache key holds them (no factor key at real time)."""
+    out = _settings(cl)
     if factor != 1.0:
         out["real_time_factor"] = factor
     return out
+
+
+def at_lockstep(cl: dict[str, Any], latency_s: float) -> dict[str, Any]:
+    """The closed-loop settings of one lock-step condition, as its cache key holds them."""
+    return {**_settings(cl), "lockstep_s": latency_s}
 
 
 def sv_factors(sv: dict[str, Any], cl: dict[str, Any]) -> list[float]:
@@ -69,8 +93,27 @@ def sv_factors(sv: dict[str, Any], cl: dict[str, Any]) -> list[float]:
     return own
 
 
-def loop_dir(name: str, factor: float) -> str:
+def sv_lockstep(sv: dict[str, Any], cl: dict[str, Any]) -> list[float]:
+    """The lock-step conditions a stack variant runs under: those its own `lockstep_s` names (default none)."""
+    own = lockstep_latencies(sv)
+    extra = [x for x in own if x not in lockstep_latencies(cl)]
+    if extra:
+        raise SystemExit(f"stack variant {sv.get('variant')!r}: lockstep_s {extra} is not a closed_loop latency "
+                         f"{lockstep_latencies(cl)}")
+    return own
+
+
+def loop_dir(name: str, factor: float, lockstep_s: float = 0.0) -> str:
+    if lockstep_s:
+        return f"{name}@lockstep{lockstep_s:g}"
     return name if factor == 1.0 else f"{name}@rtf{factor:g}"
+
+
+def run_conditions(cl: dict[str, Any], which: str = "all") -> list[tuple[str, float]]:
+    """The conditions to run: ("rtf", factor) for each real-time factor, then ("lockstep", latency) for each lock-step
+    latency; `which` "timed" or "lockstep" keeps one kind."""
+    out = [("rtf", f) for f in real_time_factors(cl)] if which in ("all", "timed") else []
+    return out + ([("lockstep", x) for x in lockstep_latencies(cl)] if which in ("all", "lockstep") else [])
 
 
 def closed_loop(name: str, checkpoint: Path | None, cl: dict[str, Any], run_dir: Path,
@@ -79,8 +122,8 @@ def closed_loop(name: str, checkpoint: Path | None, cl: dict[str, Any], run_dir:
     when already run alike; `flags`: further sim-eval arguments (a stack variant, e.g. ["--synchronous"])."""
     from dextacwam_ros.sim.evaluate import main as sim_eval
 
-    factor = float(cl.get("real_time_factor", 1.0))
-    out = run_dir / "closed_loop" / loop_dir(name, factor)
+    factor, lockstep_s = float(cl.get("real_time_factor", 1.0)), float(cl.get("lockstep_s", 0.0))
+    out = run_dir / "closed_loop" / loop_dir(name, factor, lockstep_s)
     key = {"checkpoint_sha256": checkpoint_digest(checkpoint) if checkpoint else "expert", "closed_loop": cl}
     if flags:
         key["flags"] = list(flags)
@@ -93,6 +136,8 @@ def closed_loop(name: str, checkpoint: Path | None, cl: dict[str, Any], run_dir:
         args += ["--checkpoint", str(checkpoint)] if checkpoint else ["--expert"]
         if factor != 1.0:  # a slower world on simulated time: a faster machine
             args += ["--sim-time", "-p", f"sim_node:real_time_factor:={factor:g}"]
+        if lockstep_s:  # the world waits for the stack: every chunk plays lockstep_s after its observation
+            args += ["--lockstep", f"{lockstep_s:g}"]
         args += list(flags or [])
         t0 = time.perf_counter()
         code = sim_eval(args)
@@ -138,7 +183,8 @@ def check_async(variants: dict[str, Any], stack_variants: dict[str, Any]) -> str
     return "; ".join(out)
 
 
-def run(recipe_path: Path, run_dir: Path, variants: list[str] | None = None, stack_variants_on: bool = True) -> dict[str, Any]:
+def run(recipe_path: Path, run_dir: Path, variants: list[str] | None = None, stack_variants_on: bool = True,
+        which: str = "all") -> dict[str, Any]:
     recipe = yaml.safe_load(Path(recipe_path).read_text())
     ab = recipe.get("ablation") or {}
     if recipe.get("episodes", {}).get("source") != "sim" or not isinstance(ab.get("variants"), dict) \
@@ -155,7 +201,9 @@ def run(recipe_path: Path, run_dir: Path, variants: list[str] | None = None, sta
         raise SystemExit(f"{recipe_path}: stack_variants {bad} need `flags`, a non-empty list of sim-eval arguments")
     cl = {"max_s": 10.0, **ab["closed_loop"]}
     for sv in stack_variants.values():
-        sv_factors(sv, cl)  # a bad factor stops the run before any training
+        sv_factors(sv, cl), sv_lockstep(sv, cl)  # a bad factor or latency stops the run before any training
+    if not run_conditions(cl, which):
+        raise SystemExit(f"{recipe_path}: closed_loop has no {which} condition")
     run_dir.mkdir(parents=True, exist_ok=True)
     t_all = time.perf_counter()
     e = recipe["episodes"]
@@ -166,10 +214,15 @@ def run(recipe_path: Path, run_dir: Path, variants: list[str] | None = None, sta
     trained, _ = train_variants(recipe, names, run_dir)
     report["variants"] = trained
     report["conditions"] = []
-    for factor in real_time_factors(cl):
-        c = at_factor(cl, factor)
-        cond: dict[str, Any] = {"real_time_factor": factor, "expert": closed_loop("expert", None, c, run_dir),
-                                "variants": {}, "stack_variants": {}}
+    for kind, value in run_conditions(cl, which):
+        if kind == "rtf":
+            factor, c = value, at_factor(cl, value)
+            cond: dict[str, Any] = {"real_time_factor": value, "expert": closed_loop("expert", None, c, run_dir)}
+        else:  # the scripted expert grants no frames: dextacwam-sim-eval --lockstep needs the inference node
+            factor, c = 0.0, at_lockstep(cl, value)
+            cond = {"lockstep_s": value, "expert": {"status": "not run", "reason": "no lock-step run of the scripted "
+                                                    "expert (it grants no frames)"}}
+        cond.update(variants={}, stack_variants={})
         for name, entry in trained.items():
             cond["variants"][name] = dict(entry)
             if entry["status"] == "trained":
@@ -177,15 +230,32 @@ def run(recipe_path: Path, run_dir: Path, variants: list[str] | None = None, sta
         # a trained checkpoint under another stack setting (the synchronous client, a switch policy): same seeds
         for name, sv in stack_variants.items():
             entry = trained.get(sv["variant"], {})
-            if entry.get("status") == "trained" and factor in sv_factors(sv, cl):
+            runs_here = factor in sv_factors(sv, cl) if kind == "rtf" else value in sv_lockstep(sv, cl)
+            if entry.get("status") == "trained" and runs_here:
                 cond["stack_variants"][name] = {"variant": sv["variant"], "flags": list(sv["flags"]), **closed_loop(
                     name, Path(entry["checkpoint"]), c, run_dir, flags=sv["flags"])}
         cond["target"] = check_target(cond["variants"])
         cond["target_async"] = check_async(cond["variants"], cond["stack_variants"])
         report["conditions"].append(cond)
     report["wall_s"] = round(time.perf_counter() - t_all, 1)
-    (run_dir / "sim_ablation_report.json").write_text(json.dumps(report, indent=2))
+    path = run_dir / "sim_ablation_report.json"
+    report["conditions"] = merged_conditions(json.loads(path.read_text()) if path.is_file() else None, report)
+    path.write_text(json.dumps(report, indent=2))
     return report
+
+
+def condition_id(cond: dict[str, Any]) -> tuple[str, float]:
+    return ("lockstep", float(cond["lockstep_s"])) if "lockstep_s" in cond else ("rtf", float(cond["real_time_factor"]))
+
+
+def merged_conditions(old: dict[str, Any] | None, new: dict[str, Any]) -> list[dict[str, Any]]:
+    """The new report's conditions, plus those of an earlier report of the same recipe and model that this run did not
+    redo (e.g. the timed ones, after `--conditions lockstep`), timed ones first."""
+    conds = list(new["conditions"])
+    if old is not None and all(old.get(k) == new[k] for k in ("recipe", "model", "task", "train_seeds")):
+        done = {condition_id(c) for c in conds}
+        conds += [c for c in conditions(old) if condition_id(c) not in done]
+    return sorted(conds, key=lambda c: (condition_id(c)[0] == "lockstep", -condition_id(c)[1]))
 
 
 def conditions(rep: dict[str, Any]) -> list[dict[str, Any]]:
@@ -197,6 +267,10 @@ def conditions(rep: dict[str, Any]) -> list[dict[str, Any]]:
              **({"target_async": rep["target_async"]} if "target_async" in rep else {})}]
 
 
+def of_kind(conds: list[dict[str, Any]], kind: str) -> list[dict[str, Any]]:
+    return [c for c in conds if condition_id(c)[0] == kind]
+
+
 def loop_wall_s(conds: list[dict[str, Any]]) -> float:
     """Wall seconds of every closed-loop run of the report (each run's own figure, reused runs included)."""
     runs = [c["expert"] for c in conds] + [e for c in conds for e in c["variants"].values()]
@@ -205,10 +279,16 @@ def loop_wall_s(conds: list[dict[str, Any]]) -> float:
 
 
 def condition_text(cond: dict[str, Any]) -> list[str]:
-    rtf = float(cond["real_time_factor"])
-    lines = [("### Real time (real_time_factor 1)" if rtf == 1.0 else
-              f"### Simulated time at {rtf:g} x real time (`--sim-time -p sim_node:real_time_factor:={rtf:g}`)"),
-             "", R.TABLE_HEAD, R.table_row("expert (scripted, no model)", cond["expert"]["summary"])]
+    kind, value = condition_id(cond)
+    if kind == "lockstep":
+        head = f"### Lock-step, every chunk {value * 1e3:.0f} ms after its observation (`--lockstep {value:g}`)"
+    elif value == 1.0:
+        head = "### Real time (real_time_factor 1)"
+    else:
+        head = f"### Simulated time at {value:g} x real time (`--sim-time -p sim_node:real_time_factor:={value:g}`)"
+    ex = cond["expert"]
+    lines = [head, "", R.TABLE_HEAD, R.table_row("expert (scripted, no model)", ex["summary"]) if "summary" in ex
+             else f"| expert (scripted, no model) | {ex['status']}: {ex.get('reason', '')} | | | | | | | | | | |"]
     for name, e in cond["variants"].items():
         ov = json.dumps(e["overrides"]) if e["overrides"] else "none"
         if "summary" not in e:
@@ -223,21 +303,33 @@ def condition_text(cond: dict[str, Any]) -> list[str]:
     return lines + [""]
 
 
-def section_text(rep: dict[str, Any]) -> str:
+SECTIONS = {"rtf": "sim-ablation", "lockstep": "sim-ablation-lockstep"}  # docs/results.md section per kind
+
+
+def section_text(rep: dict[str, Any], kind: str = "rtf") -> str:
+    """The doc section of the report's conditions of one kind: "rtf" (real and simulated time) or "lockstep"."""
     cl = rep["closed_loop"]
-    conds = conditions(rep)
-    factors = ", ".join(f"{c['real_time_factor']:g}" for c in conds)
-    lines = [
-        f"## Touch in the closed loop ({rep['task']})",
-        "",
-        (f"Generated by `python -m benchmarks.sim_ablation --recipe {rep['recipe']} --doc`: model `{rep['model']}`, "
-         f"trained on the sim expert's `{rep['task']}` episodes (seeds {rep['train_seeds']}, `dextacwam-sim-record`'s "
-         "format), the same recipe, budget and seeds for every variant; then `dextacwam-sim-eval --task "
-         f"{cl['task']} --episodes {cl['episodes']} --seed {cl['seed']} --max-s {cl['max_s']:g}` for each (the same sim "
-         f"seeds for every variant, every node of the stack, real DDS) at real-time factor {factors}, "
-         f"{rep['machine']} CPU; the closed-loop runs took {loop_wall_s(conds) / 60:.0f} min of wall time in all."),
-        "",
-    ]
+    conds = of_kind(conditions(rep), kind)
+    trained = (f"model `{rep['model']}`, trained on the sim expert's `{rep['task']}` episodes (seeds {rep['train_seeds']}, "
+               "`dextacwam-sim-record`'s format), the same recipe, budget and seeds for every variant; then "
+               f"`dextacwam-sim-eval --task {cl['task']} --episodes {cl['episodes']} --seed {cl['seed']} --max-s "
+               f"{cl['max_s']:g}` for each (the same sim seeds for every variant, every node of the stack, real DDS)")
+    wall = f"the closed-loop runs took {loop_wall_s(conds) / 60:.0f} min of wall time in all"
+    if kind == "lockstep":
+        lat = ", ".join(f"{c['lockstep_s'] * 1e3:.0f} ms" for c in conds)
+        lines = [f"## Touch in the closed loop in lock-step ({rep['task']})", "",
+                 (f"Generated by `python -m benchmarks.sim_ablation --recipe {rep['recipe']} --conditions lockstep "
+                  f"--doc`: {trained} with `--lockstep`, at a latency of {lat}, {rep['machine']} CPU; {wall}. In "
+                  "lock-step sim_node steps only when every node of the stack is done with the frame, and every "
+                  "chunk's first command comes exactly the latency after its observation (docs/sim.md, \"Lock-step\"), "
+                  "so neither the machine's speed nor its load is part of these results, unlike those of the section "
+                  "above. The scripted expert has no lock-step run (it grants no frames); its rows are above.")]
+    else:
+        factors = ", ".join(f"{c['real_time_factor']:g}" for c in conds)
+        lines = [f"## Touch in the closed loop ({rep['task']})", "",
+                 (f"Generated by `python -m benchmarks.sim_ablation --recipe {rep['recipe']} --doc`: {trained} at "
+                  f"real-time factor {factors}, {rep['machine']} CPU; {wall}.")]
+    lines.append("")
     for cond in conds:
         lines += condition_text(cond)
     return "\n".join(lines).rstrip()
@@ -250,16 +342,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--variants", nargs="+", default=None, help="a subset of the recipe's variants (default: all)")
     ap.add_argument("--no-stack-variants", action="store_true", help="skip the recipe's stack_variants (their runs "
                     "are kept and reused by a later run with them)")
-    ap.add_argument("--doc", action="store_true", help="write the sim-ablation section of docs/results.md")
+    ap.add_argument("--conditions", choices=("all", "timed", "lockstep"), default="all",
+                    help="run the recipe's timed conditions (real_time_factor), its lock-step ones (lockstep_s) or all; "
+                    "the report keeps an earlier run's others")
+    ap.add_argument("--doc", action="store_true", help="write the sim-ablation sections of docs/results.md (one for "
+                    "the timed conditions, one for the lock-step ones)")
     ap.add_argument("--from-report", action="store_true", help="only regenerate the doc from RUN_DIR's report")
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     rep = (json.loads((a.run_dir / "sim_ablation_report.json").read_text()) if a.from_report
-           else run(a.recipe, a.run_dir, a.variants, stack_variants_on=not a.no_stack_variants))
-    text = section_text(rep).replace(str(ROOT) + "/", "")
-    if a.doc or a.from_report:
-        write_section(DOCS / "results.md", "sim-ablation", text)
-    print(text)
+           else run(a.recipe, a.run_dir, a.variants, stack_variants_on=not a.no_stack_variants, which=a.conditions))
+    ran = {condition_id(c)[0] for c in conditions(rep)} if a.from_report else \
+        {k for k, _ in run_conditions(rep["closed_loop"], a.conditions)}
+    for kind in [k for k in SECTIONS if k in ran]:
+        text = section_text(rep, kind).replace(str(ROOT) + "/", "")
+        if a.doc or a.from_report:
+            write_section(DOCS / "results.md", SECTIONS[kind], text)
+        print(text + "\n")
     sys.stdout.flush()
     return 0
 

@@ -18,12 +18,14 @@ ablation:
     full: {}                          # cameras and touch
     vision_only: {tactile_mode: none}  # cameras only, no stage 1
   # real time, and simulated time at 0.3 x (the latency of a machine about 3 x faster; every node on sim_node's /clock)
-  closed_loop: {task: push_hidden, episodes: 20, seed: 30000, max_s: 12.0, real_time_factor: [1.0, 0.3]}
+  # and lock-step at a latency of 0.3 s (--conditions lockstep): every chunk plays 0.3 s of simulated time after its
+  # observation, whatever the machine (docs/sim.md "Lock-step")
+  closed_loop: {task: push_hidden, episodes: 20, seed: 30000, max_s: 12.0, real_time_factor: [1.0, 0.3], lockstep_s: 0.3}
   stack_variants:                      # a trained variant again, with other dextacwam-sim-eval flags
     # vision_only: the variant that succeeds at real time, so that the stack setting can make a difference. At real
     # time its obs->chunk (about 0.34 s, 10 ticks) is the synchronous client's pause per chunk; the synchronous client
     # also runs at 0.3 x, where that pause is about 3 ticks of simulated time
-    vision_only_synchronous: {variant: vision_only, flags: [--synchronous], real_time_factor: [1.0, 0.3]}  # the authors' infer-then-play client
+    vision_only_synchronous: {variant: vision_only, flags: [--synchronous], real_time_factor: [1.0, 0.3], lockstep_s: 0.3}  # the authors' infer-then-play client
     vision_only_rtc: {variant: vision_only, flags: [--switch-policy, rtc], real_time_factor: 1.0}   # real-time chunking at chunk switches
     vision_only_naive: {variant: vision_only, flags: [--switch-policy, naive], real_time_factor: 1.0}  # switch at once, no blend
     # the next inference only when the deadline needs it (no regular replan every 0.9 s): each chunk plays about

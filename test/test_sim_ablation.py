@@ -96,3 +96,52 @@ def test_switch_series_are_read_from_the_executor_and_pooled_exactly() -> None:
     assert none.switch == {} and R.summarise([none])["switch"] == {}
     assert R.table_row("x", R.summarise([none])).endswith("| n/a | n/a |")
     assert "| 4 (15) | n/a |" in R.table_row("x", R.summarise([a, b]))
+
+
+def test_a_lockstep_latency_is_a_condition_of_its_own_and_leaves_the_timed_keys_alone() -> None:
+    import pytest
+
+    from benchmarks.sim_ablation import at_factor, at_lockstep, lockstep_latencies, loop_dir, run_conditions, sv_lockstep
+
+    cl = {"task": "push_hidden", "episodes": 20, "seed": 30000, "max_s": 12.0, "real_time_factor": [1.0, 0.3],
+          "lockstep_s": 0.3}
+    assert lockstep_latencies(cl) == [0.3] and lockstep_latencies({}) == []
+    # the timed conditions keep the keys they had before the recipe named a latency, so their runs are reused
+    assert at_factor(cl, 1.0) == {"task": "push_hidden", "episodes": 20, "seed": 30000, "max_s": 12.0}
+    assert at_lockstep(cl, 0.3) == {**at_factor(cl, 1.0), "lockstep_s": 0.3}
+    assert loop_dir("full", 0.0, 0.3) == "full@lockstep0.3" and loop_dir("full", 1.0) == "full"
+    assert run_conditions(cl) == [("rtf", 1.0), ("rtf", 0.3), ("lockstep", 0.3)]
+    assert run_conditions(cl, "lockstep") == [("lockstep", 0.3)]
+    assert run_conditions(cl, "timed") == [("rtf", 1.0), ("rtf", 0.3)]
+    # a stack variant runs in lock-step only where it names the latency, which must be the recipe's
+    assert sv_lockstep({"variant": "v"}, cl) == [] and sv_lockstep({"variant": "v", "lockstep_s": 0.3}, cl) == [0.3]
+    with pytest.raises(SystemExit, match=r"lockstep_s \[0.2\] is not a closed_loop latency"):
+        sv_lockstep({"variant": "v", "lockstep_s": 0.2}, cl)
+    for bad in (0.0, 2.0, [-1.0]):
+        with pytest.raises(SystemExit, match="lockstep_s must be"):
+            lockstep_latencies({"lockstep_s": bad})
+
+
+def test_a_lockstep_run_keeps_the_earlier_timed_conditions_and_each_kind_has_its_section() -> None:
+    from benchmarks.sim_ablation import merged_conditions, section_text
+
+    eps = [R.episode_from_counters(i, 30000 + i, {"sim_node": {"frames": 90, "first_command_frame": 3,
+                                                               "task_success_frame": 60 if i == 0 else -1}},
+                                   30.0, "timeout", 20.0) for i in range(2)]
+    s = {"summary": R.summarise(eps)}
+    head = {"recipe": "r.yaml", "model": "tiny_head", "task": "push_hidden", "train_seeds": "1..2", "machine": "x86_64",
+            "closed_loop": {"task": "push_hidden", "episodes": 2, "seed": 30000, "max_s": 12.0}}
+    timed = [{"real_time_factor": f, "expert": s, "variants": {}, "stack_variants": {}, "target": f"T{f:g}"}
+             for f in (1.0, 0.3)]
+    lock = {"lockstep_s": 0.3, "expert": {"status": "not run", "reason": "no frames"}, "variants": {},
+            "stack_variants": {}, "target": "L", "target_async": "LA"}
+    old = {**head, "conditions": timed + [{**lock, "target": "stale"}]}
+    new = {**head, "conditions": [lock]}
+    conds = merged_conditions(old, new)
+    assert [c["target"] for c in conds] == ["T1", "T0.3", "L"]  # the new lock-step result replaces the old one
+    assert merged_conditions({**old, "train_seeds": "5..6"}, new) == [lock]  # another training: nothing kept
+    rep = {**head, "conditions": conds}
+    lock_text, timed_text = section_text(rep, "lockstep"), section_text(rep, "rtf")
+    assert lock_text.count("### ") == 1 and "`--lockstep 0.3`" in lock_text and "300 ms" in lock_text
+    assert "| expert (scripted, no model) | not run: no frames |" in lock_text and "LA" in lock_text
+    assert timed_text.count("### ") == 2 and "T0.3" in timed_text and "lock-step" not in timed_text.lower()
