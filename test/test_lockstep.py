@@ -47,6 +47,21 @@ def test_latency_is_whole_frames_and_at_least_one() -> None:
         LockstepLatencyParams(lockstep_latency_s=0.0).check()
 
 
+def test_inputs_until_is_the_oldest_newest_stamp_and_none_while_a_stream_is_empty() -> None:
+    import numpy as np
+
+    from dextacwam_ros.core.lockstep import inputs_until, newest_pose_stamp
+    from dextacwam_ros.core.pose_history import PoseHistory
+
+    assert inputs_until([300, 100, 200]) == 100
+    assert inputs_until([300, None, 200]) is None and inputs_until([]) is None
+    h = PoseHistory(max_age_ns=10**9)
+    assert newest_pose_stamp(h) is None
+    h.add(5, np.eye(4))
+    h.add(7, np.eye(4))
+    assert newest_pose_stamp(h) == 7 and inputs_until([9, newest_pose_stamp(h)]) == 7
+
+
 def test_barrier_waits_for_every_participant_and_only_moves_forward() -> None:
     b = Barrier(["tactile_node", "executor_node"])
     assert b.blocking(10) == ["tactile_node", "executor_node"]

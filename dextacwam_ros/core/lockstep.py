@@ -32,10 +32,12 @@ episode continues, no longer exact, and says so.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 
-from dextacwam_ros.core.errors import ParamError
+from dextacwam_ros.core.errors import ParamError, PoseUnavailable
 from dextacwam_ros.core.params import param
+from dextacwam_ros.core.pose_history import PoseHistory
 
 GRANT_SEP = "#"
 
@@ -93,6 +95,22 @@ def parse_grant(frame_id: str) -> tuple[str, int | None]:
     if not count.isdigit():
         raise LockstepError(f"lockstep: grant from {node!r} with a bad chunk count {count!r}")
     return node, int(count)
+
+
+def newest_pose_stamp(history: PoseHistory) -> int | None:
+    """The stamp of a pose history's newest sample; None while it has none."""
+    try:
+        return int(history.latest()[0])
+    except PoseUnavailable:
+        return None
+
+
+def inputs_until(newest: Iterable[int | None]) -> int | None:
+    """The newest frame time every input stream has reached, from each stream's newest stamp (None: nothing yet):
+    the oldest of them, None while a stream has none. The inference node decides at t, and the executor ticks at t,
+    only once this is at least t."""
+    stamps = list(newest)
+    return None if not stamps or any(s is None for s in stamps) else min(s for s in stamps if s is not None)
 
 
 class Barrier:

@@ -29,9 +29,9 @@ import msg_adapters as ma
 from dextacwam_ros.core import realtime
 from dextacwam_ros.core.chunk import Chunk
 from dextacwam_ros.core.chunk_intake import ChunkPairer, ExecutorNodeParams, FirstCommandLatency, HoldHealth
-from dextacwam_ros.core.errors import InputError, PoseUnavailable
+from dextacwam_ros.core.errors import InputError
 from dextacwam_ros.core.executor import ChunkExecutor, ExecStatus, ExecutorParams, Rejected, switch_values
-from dextacwam_ros.core.lockstep import ExecutorGate, LockstepLatencyParams, LockstepParams, latency_frames
+from dextacwam_ros.core.lockstep import ExecutorGate, LockstepLatencyParams, LockstepParams, inputs_until, latency_frames, newest_pose_stamp
 from dextacwam_ros.core.pose_history import PoseHistory
 from dextacwam_ros.core.rtc import SwitchParams
 from dextacwam_ros.core.timing import PeriodicSchedule
@@ -60,7 +60,7 @@ class ExecutorNode(StackNode):
                      if self.ls.lockstep else None)
         self.pub_grant = self.lockstep_publisher() if self.ls.lockstep else None
         self.command_ticks = 0  # ticks that published a command
-        self.joints_stamp = -1  # the newest joint states' stamp (lock-step: the measured state's frame)
+        self.joints_stamp: int | None = None  # the newest joint states' stamp (lock-step: the measured state's frame)
         if self.ls.lockstep:
             self.lockstep_subscription(self._on_grant)
 
@@ -109,7 +109,7 @@ class ExecutorNode(StackNode):
         t = stamp_ns(msg.header.stamp)
         with self._lock:
             self.exec.set_measured_hand_q(q, t if self.gate is not None else self.now_ns())
-            self.joints_stamp = max(self.joints_stamp, t)
+            self.joints_stamp = t if self.joints_stamp is None else max(self.joints_stamp, t)
 
     def _on_part(self, part: str, msg: Any) -> None:
         """Chunks come as two messages with one stamp; offer the chunk when both arrived."""
@@ -135,10 +135,7 @@ class ExecutorNode(StackNode):
         """Lock-step: True while the tick at t_next must wait (for at most lockstep_stall_s on the wall clock)."""
         assert self.gate is not None
         with self._lock:
-            try:
-                inputs = min([self.joints_stamp] + [self.poses[h].latest()[0] for h in self.layout.hands])
-            except PoseUnavailable:
-                inputs = None
+            inputs = inputs_until([self.joints_stamp] + [newest_pose_stamp(self.poses[h]) for h in self.layout.hands])
             why = self.gate.may_tick(t_next, inputs)
             if why is None:
                 return False

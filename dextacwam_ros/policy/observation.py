@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from dextacwam_ros.core.errors import PoseUnavailable
+from dextacwam_ros.core.lockstep import inputs_until, newest_pose_stamp
 from dextacwam_ros.core.observation import ObservationIncomplete, check_fresh, match_within, newest_pair
 from dextacwam_ros.core.params import param
 from dextacwam_ros.core.pose_history import PoseHistory
@@ -101,16 +102,9 @@ class ObservationAssembler:
         """The newest time at which every stream has a sample (each camera's frame, the joint states, each
         hand's EE pose): the oldest of their newest stamps; None while one has nothing (lock-step)."""
         with self._lock:
-            newest = [b.latest() for b in self.cameras.values()] + [self.joints.latest()]
-            if any(x is None for x in newest):
-                return None
-            stamps = [x[0] for x in newest if x is not None]
-            for h in self.layout.hands:
-                try:
-                    stamps.append(self.poses[h].latest()[0])
-                except PoseUnavailable:
-                    return None
-        return min(stamps)
+            buffers = [b.latest() for b in self.cameras.values()] + [self.joints.latest()]
+            newest = [None if x is None else x[0] for x in buffers]
+            return inputs_until(newest + [newest_pose_stamp(self.poses[h]) for h in self.layout.hands])
 
     def stale_cameras(self, now_ns: int) -> list[str]:
         """The cameras whose newest frame is missing or older than max_obs_age_s at now_ns, each as
