@@ -83,12 +83,14 @@ def test_tactile_compression_memory_per_hand_and_restart(tactile) -> None:
     z, ms = comp.compress(stacks, q, 0)
     assert z.shape == (2, tactile[0].cfg.latent_channels, comp.t_lat, *tactile[0].cfg.latent_hw) and ms > 0
     assert np.all(np.isfinite(z)) and not np.allclose(z[0], z[1])
-    comp.compress(stacks, q, 60 * P)  # a chunk later: committed
-    assert comp.memory["left"].stamps_ns() == [0, 0, 60 * P, 60 * P]
+    comp.compress(stacks, q, 60 * P)  # a chunk later: the slot a chunk back (t = 6) is nearest frame 0
+    assert comp.memory["left"].stamps_ns() == [0, 0, 0, 60 * P]
+    comp.compress(stacks, q, 110 * P)  # targets -52, 2, 56, 110: frames 0, 0, 60, 110
+    assert comp.memory["left"].stamps_ns() == [0, 0, 60 * P, 110 * P]
     comp.reset("left")
-    comp.compress(stacks, q, 70 * P)
-    assert comp.memory["left"].stamps_ns() == [70 * P] * 4
-    assert comp.memory["right"].stamps_ns() == [0, 0, 60 * P, 70 * P]
+    comp.compress(stacks, q, 120 * P)
+    assert comp.memory["left"].stamps_ns() == [120 * P] * 4
+    assert comp.memory["right"].stamps_ns() == [0, 0, 60 * P, 120 * P]  # targets -42, 12, 66, 120
 
 
 def test_capture_retries_then_refuses_with_the_reason_and_never_repeats_a_capture() -> None:

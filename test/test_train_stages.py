@@ -56,13 +56,15 @@ def test_recipe_runs_every_stage_and_writes_a_loadable_checkpoint(recipe_run) ->
     deployed = load_model_config("micro").replace(compressor={"flow_pre_head": False})
     model, stats, info = load_checkpoint(root / "model.safetensors", config=deployed)
     assert stats is not None and info.has_norm_stats
-    # The shipped file keeps the trained weights (bf16-rounded) of the last stage, without the stage-1-only
-    # pre-fusion flow head (as the authors' stage-2/3 checkpoints).
+    # The shipped file keeps the trained weights of the last stage, without the stage-1-only pre-fusion flow head
+    # (as the authors' stage-2/3 checkpoints): the world model and action expert bf16-rounded, the frozen
+    # encoders whose latents the stages cached exact.
     assert model.compressor.aux_flow_pre is None and not model.cfg.compressor.flow_pre_head
     last = load_checkpoint(sorted((root / "run" / "stage3").glob("step_*"))[-1] / "model.safetensors")[0]
     for k, v in last.state_dict().items():
         if v.is_floating_point() and not k.startswith("compressor.aux_flow_pre."):
-            torch.testing.assert_close(model.state_dict()[k], v.to(torch.bfloat16).float(), rtol=0, atol=0)
+            frozen = k.startswith(("vae.", "gray_to_rgb.", "compressor."))
+            torch.testing.assert_close(model.state_dict()[k], v if frozen else v.to(torch.bfloat16).float(), rtol=0, atol=0)
 
 
 def test_stages_train_only_their_parts(recipe_run) -> None:

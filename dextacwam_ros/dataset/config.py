@@ -19,9 +19,9 @@ class WindowSpec:
       every stride-th frame after the last memory frame);
     - memory frames: `memory_frames` picks, the last one is t itself (the frame just before the predicted video
       frames), the others are sparse picks from the `memory_span` frames before t (default (memory_frames - 1) *
-      chunk_len: with uniform picking that is t - 162, t - 108, t - 54, t, the frames the deployment memory window
-      holds when it commits one slot per executed chunk). Picks before frame 0 are clamped to 0 (the deployment
-      fills every slot with the first frame).
+      chunk_len: with uniform picking that is t - 162, t - 108, t - 54, t, the frames the deployment memory window,
+      core.memory.MemoryWindow, picks). Picks before frame 0 are clamped to 0 (the deployment repeats its first
+      frame).
     """
 
     memory_frames: int = 4

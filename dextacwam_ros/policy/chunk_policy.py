@@ -102,7 +102,7 @@ class ChunkPolicy:
             stats_src = str(src.norm_stats or "norm_stats_default.yaml")
         self.task = load_task(params.task_embedding, params.task_id)
         self.source = f"{source}; normalisation stats from {stats_src}"
-        self.memory = MemoryWindow(slots=self.cfg.memory_frames, commit_period_ns=layout.chunk_len * layout.period_ns)
+        self.memory = MemoryWindow(slots=self.cfg.memory_frames, spacing_ns=layout.chunk_len * layout.period_ns)
         self.guide = PrefixGuide(layout, self.rtc_params, self.stats.normalize_chunk, target_clip=self.p.action_clip)
         self.chunks = 0
 

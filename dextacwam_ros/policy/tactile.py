@@ -143,7 +143,7 @@ class TactileCompression:
         self.t_lat = int(model.cfg.t_lat)
         self.pose_mean, self.pose_std = float(pose_mean), float(pose_std)
         period = layout.chunk_len * layout.period_ns
-        self.memory = {h: MemoryWindow(slots=memory_slots, commit_period_ns=period) for h in self.hands}
+        self.memory = {h: MemoryWindow(slots=memory_slots, spacing_ns=period) for h in self.hands}
         self.future_from_frame, self.future_error = future_is_repeated_frame(model, layout)
         self.n_hand_joints = len(layout.joints[f"{self.hands[0]}_hand"])
 
@@ -167,7 +167,7 @@ class TactileCompression:
         with torch.inference_mode():
             for i, hand in enumerate(self.hands):  # one hand at a time: half the activation memory
                 z = self.model.encode_tactile_frames(torch.from_numpy(np.ascontiguousarray(stacks[i][None])))[0]
-                mem = [z] * 4 if t_ns is None else self.memory[hand].update(t_ns, z)
+                mem = [z] * self.memory[hand].slots if t_ns is None else self.memory[hand].update(t_ns, z)
                 if self.future_from_frame:
                     future = z.expand(-1, -1, self.t_lat - len(mem), -1, -1)      # exact (checked)
                 else:

@@ -161,12 +161,23 @@ def calibrate_visual_latents(model: Any, store: DatasetStore, n: int = 64) -> No
     model.vae.latents_std.copy_(std)
 
 
+FROZEN_ENCODERS = ("vae.", "gray_to_rgb.", "compressor.")  # their outputs are the stages' cached latents
+
+
 def save_shipped(path: Path, model: Any, stats: Any, meta_extra: dict[str, str]) -> None:
-    """The deployable checkpoint: bfloat16 weights (the nodes load them into their compute dtype) and, as the
-    authors' stage-2/3 checkpoints, without the stage-1-only pre-fusion flow head (flow_pre_head: false)."""
+    """The deployable checkpoint (the nodes load it into their compute dtype), without the stage-1-only pre-fusion
+    flow head (flow_pre_head: false), as the authors' stage-2/3 checkpoints. The trained world model and action
+    expert are stored in bfloat16; the frozen encoders (VAE, gray->RGB, compressor) stay float32: stages 2 and 3
+    learned from latents their float32 weights encoded, and rounding them would feed the deployed model other
+    inputs (about 1 % relative, test/test_train_serve_parity.py)."""
     cfg = model.cfg.replace(compressor={"flow_pre_head": False})
-    tensors = {MODEL_PREFIX + k: v.detach().to(torch.bfloat16 if v.is_floating_point() else v.dtype).contiguous()
-               for k, v in model.state_dict().items() if not k.startswith("compressor.aux_flow_pre.")}
+
+    def stored(k: str, v: torch.Tensor) -> torch.Tensor:
+        keep = not v.is_floating_point() or k.startswith(FROZEN_ENCODERS)
+        return v.detach().to(v.dtype if keep else torch.bfloat16).contiguous()
+
+    tensors = {MODEL_PREFIX + k: stored(k, v) for k, v in model.state_dict().items()
+               if not k.startswith("compressor.aux_flow_pre.")}
     for k, a in stats.to_arrays(STATS_PREFIX).items():
         tensors[k] = torch.from_numpy(a.copy())
     meta = {"format": FORMAT, "config": cfg.to_json(), "has_norm_stats": "1",
