@@ -25,7 +25,7 @@ ablation:
     # vision_only: the variant that succeeds at real time, so that the stack setting can make a difference. At real
     # time its obs->chunk (about 0.34 s, 10 ticks) is the synchronous client's pause per chunk; the synchronous client
     # also runs at 0.3 x, where that pause is about 3 ticks of simulated time
-    vision_only_synchronous: {variant: vision_only, flags: [--synchronous], real_time_factor: [1.0, 0.3], lockstep_s: 0.3}  # the authors' infer-then-play client
+    vision_only_synchronous: {variant: vision_only, flags: [--synchronous], real_time_factor: [1.0, 0.3]}  # the authors' infer-then-play client
     vision_only_rtc: {variant: vision_only, flags: [--switch-policy, rtc], real_time_factor: 1.0}   # real-time chunking at chunk switches
     vision_only_naive: {variant: vision_only, flags: [--switch-policy, naive], real_time_factor: 1.0}  # switch at once, no blend
     # the next inference only when the deadline needs it (no regular replan every 0.9 s): each chunk plays about
