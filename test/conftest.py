@@ -99,3 +99,11 @@ def pytest_runtest_teardown(item, nextitem):
     if old is not None:
         configure_ros_env(domain_id=old)
         del item.stash[RERUN_DOMAIN_KEY]
+
+
+def pytest_runtest_logreport(report):
+    """A failed attempt that is rerun leaves no traceback in the summary (-rR lists only its name): print the end
+    of it, so a log shows why a test needed its rerun."""
+    if report.outcome == "rerun" and report.when == "call":
+        text = report.longreprtext.strip().splitlines()
+        print(f"\n[rerun] {report.nodeid}: the failed attempt ended with\n" + "\n".join(text[-25:]), flush=True)
