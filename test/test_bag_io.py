@@ -339,3 +339,28 @@ def test_broken_embedded_definition_of_a_known_type_falls_back_to_the_installed_
     _bag_with_schema(path, "acme/msg/Thing", b"float64[ x\n", js)
     with open_bag(path) as bag:
         assert "/t" in bag.unknown_topics and not list(bag.messages())
+
+
+def test_a_recording_at_the_monitors_chunk_size_reaches_the_disk_as_it_goes(tmp_path):
+    """The writer holds one chunk in memory: at monitor_node's record_chunk_bytes (1 MiB) the file grows while
+    messages come, so a long recording's memory stays bounded and a crash loses at most one chunk."""
+    from dextacwam_ros.core.errors import ParamError
+    from dextacwam_ros.core.run_report import MonitorParams
+
+    chunk = MonitorParams().record_chunk_bytes
+    assert chunk == 1 << 20
+    with pytest.raises(ParamError, match="record_chunk_bytes"):
+        MonitorParams(record_chunk_bytes=100)
+    w = BagWriter(tmp_path / "rec", chunk_bytes=chunk)
+    rng = np.random.default_rng(0)
+    sizes = []
+    for i in range(3000):  # about 6 MB of incompressible messages (CDR header + random payload)
+        raw = b"\x00\x01\x00\x00" + rng.integers(0, 256, 2000, dtype=np.uint8).tobytes()
+        w.write("/x", raw, 1_000_000 * (i + 1), msgtype="std_msgs/msg/ByteMultiArray")
+        if i % 500 == 499:
+            sizes.append((w.path / w.file_name).stat().st_size)
+    w.close()
+    assert np.all(np.diff(sizes) > 0), sizes  # on disk during the recording, chunk by chunk
+    assert sizes[-1] > 3 * chunk // 2
+    with open_bag(tmp_path / "rec") as bag:
+        assert bag.topics()["/x"].count == 3000

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from dextacwam_ros.core import se3
+from dextacwam_ros.core.errors import ParamError
 from dextacwam_ros.core.params import param
 from dextacwam_ros.core.timing import RollingStats
 
@@ -27,6 +28,12 @@ class MonitorParams:
     record_bag: str = param("", "rosbag2 (MCAP) directory for the received messages; empty: none")
     report_file: str = param("", "JSON report path; empty: none")
     report_period_s: float = param(2.0, "the report file is rewritten this often (and at shutdown)")
+    record_chunk_bytes: int = param(1 << 20, "MCAP chunk size of the recording, bytes: the writer holds one chunk "
+                                    "(and its message index) in memory, and a crash loses at most that")
+
+    def __post_init__(self) -> None:
+        if self.record_chunk_bytes < 4096:
+            raise ParamError(f"record_chunk_bytes must be >= 4096, got {self.record_chunk_bytes}")
 
 
 # headline figures: (report key, node, latency key)

@@ -34,7 +34,7 @@ class MonitorNode(StackNode):
         super().__init__("monitor_node", diag_period_s=1.0)
         lay = self.layout
         p = self.declare_configs()[MonitorParams]
-        self.record_path, self.report_path = p.record_bag, p.report_file
+        self.record_path, self.report_path, self.record_chunk_bytes = p.record_bag, p.report_file, p.record_chunk_bytes
         self._lock = threading.Lock()
         self.run = RunReport(lay.period_ns)
         self.t_first: int | None = None
@@ -61,7 +61,7 @@ class MonitorNode(StackNode):
     def _open_writer(self) -> None:
         from dextacwam_ros.bagio import BagWriter
 
-        self._writer = BagWriter(Path(self.record_path), overwrite=True)
+        self._writer = BagWriter(Path(self.record_path), overwrite=True, chunk_bytes=self.record_chunk_bytes)
         for topic, msgtype in self.types.items():
             self._writer.add_topic(topic, msgtype)
 
