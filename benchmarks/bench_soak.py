@@ -296,23 +296,16 @@ def measure_alone(bag: Path, n: int, period_ms: float, delay_s: float) -> dict[s
     prio, why = realtime.apply("process", {**spec_i.priority_env(), **os.environ})
     import torch
 
-    from dextacwam_ros.core.norm_table import load_norm_table
     from dextacwam_ros.core.rtc import RTCParams, SwitchParams
     from dextacwam_ros.policy.chunk_policy import ChunkPolicy, PolicyParams
     from dextacwam_ros.policy.loading import ModelSource
     from dextacwam_ros.policy.observation import ObservationParams, RawObservation
-    from dextacwam_ros.policy.tactile import TactileCompression, load_tactile_model
+    from dextacwam_ros.policy.tactile import load_compression
 
     print(f"[alone] torch threads {threads}; priority: {why or (f'SCHED_FIFO {prio}' if prio else 'normal')}", flush=True)
     lay = load_layout()
     src_c, obs_p = shipped("compressor_node", ModelSource), shipped("inference_node", ObservationParams)
-    model, stats, _ = load_tactile_model(src_c)
-    if stats is not None and getattr(stats, "hand_pose_mean", None) is not None:
-        mean, std = float(stats.hand_pose_mean), float(stats.hand_pose_std)
-    else:
-        t = load_norm_table(src_c.norm_stats or params_dir() / "norm_stats_default.yaml", lay)
-        mean, std = t.hand_pose_mean, t.hand_pose_std
-    comp = TactileCompression(model, lay, mean, std)
+    comp, _ = load_compression(src_c, lay)
     comp.warm_up()
     policy = ChunkPolicy(lay, shipped("inference_node", PolicyParams), shipped("inference_node", ModelSource), obs_p.cameras,
                          shipped("inference_node", SwitchParams), shipped("inference_node", RTCParams, "rtc."))

@@ -7,7 +7,7 @@ Training side, as `dextacwam-train-recipe` runs it: a recorder bag -> `build_dat
 Deployment side, ROS-free, through the library calls the nodes make, fed the same bag's messages in log order up to
 the observation's stamp: camera_node (`image_to_rgb`, `core.preprocess.to_model_image`), tactile_node
 (`tactile_to_model`, `HandHealth`, `HandAssembler`, the 8UC5 stack message), compressor_node (`CaptureSelector`,
-`policy.tactile.load_tactile_model`, `TactileCompression.compress`, the 32FC latent message), inference_node
+`policy.tactile.load_compression`, `TactileCompression.compress`, the 32FC latent message), inference_node
 (`ObservationAssembler.assemble`, `ChunkPolicy.infer` -> the `model.Observation` that `ChunkPredictor.predict`
 takes; `DexTacWAM.observation_latents` turns it into the clean latents the world model sees). One request per
 chunk (every 54 frames from frame 0): the anchors of the stride-54 cache, where the deployment memory window
@@ -33,12 +33,11 @@ import torch
 
 import msg_adapters as ma
 from dextacwam_ros.bagio import open_bag
-from dextacwam_ros.core.norm_table import load_norm_table
 from dextacwam_ros.core.preprocess import tactile_to_model, to_model_image
 from dextacwam_ros.core.sync import HandAssembler
 from dextacwam_ros.core.tactile_health import HandHealth, HealthParamsS, TactileIngestParams
 from dextacwam_ros.dataset import BuildParams, DatasetStore, build_dataset, memory_indices
-from dextacwam_ros.layout import load_layout, params_dir
+from dextacwam_ros.layout import load_layout
 from dextacwam_ros.model import build_model, load_model_config
 from dextacwam_ros.model.checkpoint import save_checkpoint
 from dextacwam_ros.policy import tactile as policy_tactile
@@ -46,7 +45,7 @@ from dextacwam_ros.policy.capture import CaptureParams, CaptureSelector
 from dextacwam_ros.policy.chunk_policy import ChunkPolicy, PolicyParams
 from dextacwam_ros.policy.loading import ModelSource
 from dextacwam_ros.policy.observation import ObservationAssembler, ObservationParams
-from dextacwam_ros.policy.tactile import TactileCompression, load_tactile_model
+from dextacwam_ros.policy.tactile import load_compression
 from dextacwam_ros.recorder.episode import make_episode_bag
 from dextacwam_ros.train import stages as st
 from dextacwam_ros.train.recipe import save_shipped
@@ -139,14 +138,7 @@ def deploy(world: dict[str, Any], checkpoint: str, dtype: str, anchors: tuple[in
     The compressor's warm_up is left out: it passes t_ns None, which never touches the memory windows."""
     lay, cfg, stamps = world["lay"], world["cfg"], world["stamps"]
     src = ModelSource(model_config="micro", checkpoint=str(world["root"] / checkpoint), dtype=dtype)
-    # compressor_node._load
-    tmodel, tstats, _ = load_tactile_model(src)
-    if tstats is not None and getattr(tstats, "hand_pose_mean", None) is not None:
-        pose_mean, pose_std = float(tstats.hand_pose_mean), float(tstats.hand_pose_std)
-    else:
-        table = load_norm_table(src.norm_stats or params_dir() / "norm_stats_default.yaml", lay)
-        pose_mean, pose_std = table.hand_pose_mean, table.hand_pose_std
-    comp = TactileCompression(tmodel, lay, pose_mean, pose_std)
+    comp, _ = load_compression(src, lay)  # compressor_node._load
     assert comp.future_from_frame, f"the 9-frame future clip is not the repeated frame (error {comp.future_error})"
     captures = CaptureSelector(list(lay.hands), CaptureParams())
     # tactile_node

@@ -17,8 +17,6 @@ from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import Header
 
 import msg_adapters as ma
-from dextacwam_ros.core.norm_table import load_norm_table
-from dextacwam_ros.layout import params_dir
 from dextacwam_ros.nodes.common import SENSOR_QOS, STATE_QOS, StackNode, stamp_ns
 from dextacwam_ros.nodes.runner import run_node
 from dextacwam_ros.policy.capture import CaptureParams, CaptureRefused, CaptureSelector
@@ -47,15 +45,9 @@ class CompressorNode(StackNode):
         self._worker.start()
 
     def _load(self) -> None:
-        from dextacwam_ros.policy.tactile import TactileCompression, load_tactile_model
+        from dextacwam_ros.policy.tactile import load_compression
 
-        model, stats, self.source = load_tactile_model(self.src)
-        if stats is not None and getattr(stats, "hand_pose_mean", None) is not None:
-            mean, std = float(stats.hand_pose_mean), float(stats.hand_pose_std)
-        else:
-            t = load_norm_table(self.src.norm_stats or params_dir() / "norm_stats_default.yaml", self.layout)
-            mean, std = t.hand_pose_mean, t.hand_pose_std
-        comp = TactileCompression(model, self.layout, mean, std)
+        comp, self.source = load_compression(self.src, self.layout)
         self.get_logger().info(f"future tactile clip = repeated frame encoding: max error {comp.future_error:.2e} "
                                f"({'using the shortcut' if comp.future_from_frame else 'NOT equal: encoding the 9-frame clip'})")
         comp.warm_up()

@@ -116,6 +116,22 @@ def load_tactile_model(src: ModelSource) -> tuple[TactileModel, Any, str]:
     return model, stats, f"{source}, {str(dtype).replace('torch.', '')} on {src.device}"
 
 
+def load_compression(src: ModelSource, layout: Layout) -> tuple[TactileCompression, str]:
+    """The compressor node's TactileCompression for a model source, and where the model came from. The hand pose is
+    z-scored with the checkpoint's scale where it has one, else with the `hand_pose` entry of the source's norm_stats
+    table (default params/norm_stats_default.yaml), the entry the training stages read."""
+    from dextacwam_ros.core.norm_table import load_norm_table
+    from dextacwam_ros.layout import params_dir
+
+    model, stats, source = load_tactile_model(src)
+    if stats is not None and getattr(stats, "hand_pose_mean", None) is not None:
+        mean, std = float(stats.hand_pose_mean), float(stats.hand_pose_std)
+    else:
+        t = load_norm_table(src.norm_stats or params_dir() / "norm_stats_default.yaml", layout)
+        mean, std = t.hand_pose_mean, t.hand_pose_std
+    return TactileCompression(model, layout, mean, std), source
+
+
 def future_is_repeated_frame(model: Any, layout: Layout, tol: float = 1e-4) -> tuple[bool, float]:
     """At deployment the future clip is the current frame repeated 9 times. Through a causal VAE
     (replicate time padding, time-local ops) a constant clip encodes to the single-frame latent in
