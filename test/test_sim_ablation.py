@@ -62,13 +62,18 @@ def test_each_real_time_factor_is_a_condition_with_its_own_cache_key_and_directo
             real_time_factors({"real_time_factor": bad})
 
 
+def episodes_summary(n: int) -> dict:
+    """A closed-loop entry of n episodes from seed 30000, the first a success at frame 60, the others timeouts."""
+    eps = [R.episode_from_counters(i, 30000 + i, {"sim_node": {"frames": 90, "first_command_frame": 3,
+                                                               "task_success_frame": 60 if i == 0 else -1}},
+                                   30.0, "timeout", 20.0) for i in range(n)]
+    return {"summary": R.summarise(eps)}
+
+
 def test_the_doc_has_one_table_per_condition_and_reads_a_report_of_one_factor() -> None:
     from benchmarks.sim_ablation import section_text
 
-    eps = [R.episode_from_counters(i, 30000 + i, {"sim_node": {"frames": 90, "first_command_frame": 3,
-                                                               "task_success_frame": 60 if i == 0 else -1}},
-                                   30.0, "timeout", 20.0) for i in range(3)]
-    s = {"summary": R.summarise(eps)}
+    s = episodes_summary(3)
     head = {"recipe": "r.yaml", "model": "tiny_head", "task": "push_hidden", "train_seeds": "1..2", "machine": "x86_64",
             "wall_s": 60.0, "closed_loop": {"task": "push_hidden", "episodes": 20, "seed": 30000, "max_s": 12.0}}
     old = {**head, "expert": s, "variants": {"full": {"overrides": {}, "status": "trained", **s}}, "target": "T1"}
@@ -125,10 +130,7 @@ def test_a_lockstep_latency_is_a_condition_of_its_own_and_leaves_the_timed_keys_
 def test_a_lockstep_run_keeps_the_earlier_timed_conditions_and_each_kind_has_its_section() -> None:
     from benchmarks.sim_ablation import merged_conditions, section_text
 
-    eps = [R.episode_from_counters(i, 30000 + i, {"sim_node": {"frames": 90, "first_command_frame": 3,
-                                                               "task_success_frame": 60 if i == 0 else -1}},
-                                   30.0, "timeout", 20.0) for i in range(2)]
-    s = {"summary": R.summarise(eps)}
+    s = episodes_summary(2)
     head = {"recipe": "r.yaml", "model": "tiny_head", "task": "push_hidden", "train_seeds": "1..2", "machine": "x86_64",
             "closed_loop": {"task": "push_hidden", "episodes": 2, "seed": 30000, "max_s": 12.0}}
     timed = [{"real_time_factor": f, "expert": s, "variants": {}, "stack_variants": {}, "target": f"T{f:g}"}
