@@ -34,7 +34,7 @@ import numpy as np
 from benchmarks.report import DOCS, write_section
 from dextacwam_ros.core import se3
 from dextacwam_ros.core.executor import ChunkExecutor, ExecStatus, ExecutorParams
-from dextacwam_ros.core.rtc import RTCParams, SwitchParams, SwitchPolicy
+from dextacwam_ros.core.rtc import MASK_SCHEDULES, RTC_METHODS, RTCParams, SwitchParams, SwitchPolicy
 from dextacwam_ros.core.scheduler import InferenceScheduler, SchedulerParams
 from dextacwam_ros.layout import Layout, load_layout, resolve_package_file
 
@@ -112,6 +112,7 @@ def play(seq: Sequence, ep: Any, lay: Layout, n_frames: int, policy: SwitchPolic
     events = [(c.t_land_ns, 0, i) for i, c in enumerate(seq.chunks)]
     events += [(f * P, 1, f) for f in range(n_frames)] + [(f * P + phase, 2, f) for f in range(n_frames - 1)]
     jumps: list[tuple[float, float, float]] = []
+    steps: list[float] = []  # position change from the previous tick's command, every tick (worst arm)
     track: list[tuple[float, float, float]] = []
     prev = None
     for t, kind, i in sorted(events):
@@ -139,9 +140,12 @@ def play(seq: Sequence, ep: Any, lay: Layout, n_frames: int, policy: SwitchPolic
                 jumps.append((float(np.linalg.norm(T[:, :3, 3] - Tp[:, :3, 3], axis=-1).max()),
                               float(se3.rotation_angle(np.swapaxes(Tp[:, :3, :3], -1, -2) @ T[:, :3, :3]).max()),
                               float(np.abs(cmd.hand_q - qp).max())))
+            if prev is not None:
+                steps.append(float(np.linalg.norm(T[:, :3, 3] - prev[1][:, :3, 3], axis=-1).max()))
             prev = (cmd.chunk_id, T, cmd.hand_q.copy())
     c = ex.counters
     return {"jumps": np.asarray(jumps).reshape(-1, 3), "track": np.asarray(track).reshape(-1, 3),
+            "steps": np.asarray(steps).reshape(-1, 1),
             "idle_ticks": c["idle_ticks"], "switches": c["chunk_switches"], "blends": c["blends"],
             "clamped_ticks": c["clamped_ticks"]}
 
@@ -160,6 +164,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--latency-ms", type=float, default=622.0, help="obs -> chunk of a plain chunk (Stack p50)")
     ap.add_argument("--action-ms", type=float, default=123.0, help="the stack's cached action steps p50 (Stack)")
     ap.add_argument("--beta", type=float, default=RTCParams().beta)
+    ap.add_argument("--schedule", default=RTCParams().schedule, choices=MASK_SCHEDULES, help="rtc soft mask schedule")
     ap.add_argument("--no-doc", action="store_true", help="print only; leave docs/benchmarks.md")
     a = ap.parse_args(argv)
 
@@ -183,28 +188,33 @@ def main(argv: list[str] | None = None) -> int:
     full = load_checkpoint(str(resolve_package_file(src.checkpoint)))[0]  # the observation encoders (compressor)
     pp = PolicyParams(warmup_runs=0)
     plain = ChunkPolicy(lay, pp, src, ["head"], SwitchParams("blend"))
-    rtc = ChunkPolicy(lay, pp, src, ["head"], SwitchParams("rtc"), RTCParams(beta=a.beta))
+    # rtc with each method (core.rtc.RTC_METHODS; the first is the default the stack deploys)
+    rtcs = {m: ChunkPolicy(lay, pp, src, ["head"], SwitchParams("rtc"), RTCParams(beta=a.beta, method=m, schedule=a.schedule))
+            for m in RTC_METHODS}
     lat_ns = int(a.latency_ms * 1e6)
-    res: dict[str, list[dict[str, Any]]] = {p.value: [] for p in SwitchPolicy}
-    seqs: dict[str, list[Sequence]] = {"plain": [], "rtc": []}
+    rows_of = ["naive", "blend", *(f"rtc {m}" for m in RTC_METHODS)]
+    res: dict[str, list[dict[str, Any]]] = {r: [] for r in rows_of}
+    seqs: dict[str, list[Sequence]] = {"plain": [], **{m: [] for m in RTC_METHODS}}
     t_start = time.perf_counter()
     for ep in store.episodes[: a.episodes]:
         n = min(ep.n_frames, int(a.duration_s * lay.rate_hz))
         cache: dict[int, Any] = {}
-        rtc.guide.reset()
         s_plain = chunk_sequence(plain, full, ep, lay, n, lambda out, plain_ms: lat_ns, cache)
 
         def rtc_latency(out: Any, plain_ms: float) -> int:
             return lat_ns + int(max(0.0, out.timings_ms["action_steps"] / plain_ms - 1.0) * a.action_ms * 1e6)
 
-        s_rtc = chunk_sequence(rtc, full, ep, lay, n, rtc_latency, cache, paired=True)
         seqs["plain"].append(s_plain)
-        seqs["rtc"].append(s_rtc)
-        for pol, seq in ((SwitchPolicy.NAIVE, s_plain), (SwitchPolicy.BLEND, s_plain), (SwitchPolicy.RTC, s_rtc)):
+        plays = [("naive", SwitchPolicy.NAIVE, s_plain), ("blend", SwitchPolicy.BLEND, s_plain)]
+        for m, pol_m in rtcs.items():
+            pol_m.guide.reset()
+            seqs[m].append(chunk_sequence(pol_m, full, ep, lay, n, rtc_latency, cache, paired=True))
+            plays.append((f"rtc {m}", SwitchPolicy.RTC, seqs[m][-1]))
+        for row, pol, seq in plays:
             r = play(seq, ep, lay, n, pol, clamps=False)
             r["track"] = play(seq, ep, lay, n, pol, clamps=True)["track"]
             r["late"] = seq.late
-            res[pol.value].append(r)
+            res[row].append(r)
     wall = time.perf_counter() - t_start
 
     rows = []
@@ -212,47 +222,58 @@ def main(argv: list[str] | None = None) -> int:
     for pol, runs in res.items():
         j = np.concatenate([r["jumps"] for r in runs])
         tr = np.concatenate([r["track"] for r in runs])
-        summary[pol] = {"p99_pos": _q(j, 0, 99), "mean_track_pos": float(tr[:, 0].mean())}
-        rows.append(f"| {pol} | {len(j)} | {_q(j, 0, 100):.4f} / {_q(j, 0, 99):.4f} | {_q(j, 1, 100):.4f} / "
+        st = np.concatenate([r["steps"] for r in runs])
+        summary[pol] = {"p99_pos": _q(j, 0, 99), "mean_track_pos": float(tr[:, 0].mean()), "p99_step": _q(st, 0, 99),
+                        "max_step": _q(st, 0, 100)}
+        rows.append(f"| {pol} | {len(j)} | {_q(j, 0, 100):.4f} / {_q(j, 0, 99):.4f} | {_q(st, 0, 100):.4f} / "
+                    f"{_q(st, 0, 99):.4f} | {_q(j, 1, 100):.4f} / "
                     f"{_q(j, 1, 99):.4f} | {_q(j, 2, 100):.4f} / {_q(j, 2, 99):.4f} | {np.mean(tr[:, 0]):.4f} / "
                     f"{_q(tr, 0, 95):.4f} | {tr[:, 1].mean():.4f} / {_q(tr, 1, 95):.4f} | {tr[:, 2].mean():.4f} / "
                     f"{_q(tr, 2, 95):.4f} | {sum(r['late'] for r in runs)} | {sum(r['idle_ticks'] for r in runs)} |")
-    pa = np.concatenate([s.paired_plain_ms for s in seqs["rtc"]])  # same observation, same moment
-    ra = np.concatenate([s.action_ms for s in seqs["rtc"]])
-    wm = np.concatenate([s.world_model_ms for s in seqs["plain"] + seqs["rtc"]])
-    delays = [d for s in seqs["rtc"] for d in s.delays]
-    ratio = summary["rtc"]["p99_pos"] / summary["naive"]["p99_pos"] if summary["naive"]["p99_pos"] > 0 else float("nan")
-    met = ratio <= 0.1 and summary["rtc"]["mean_track_pos"] <= summary["blend"]["mean_track_pos"]
+    dep = f"rtc {RTC_METHODS[0]}"  # the deployed method
+    compute = []
+    for m in RTC_METHODS:
+        pa = np.concatenate([s.paired_plain_ms for s in seqs[m]])  # same observation, same moment
+        ra = np.concatenate([s.action_ms for s in seqs[m]])
+        compute.append(f"{m} {np.median(ra):.0f} vs {np.median(pa):.0f} (added {np.median(ra - pa):.0f} ms, ratio "
+                       f"{np.median(ra / pa):.2f}x)")
+    wm = np.concatenate([s.world_model_ms for k in seqs for s in seqs[k]])
+    delays = [d for s in seqs[RTC_METHODS[0]] for d in s.delays]
+    ratio = summary[dep]["p99_pos"] / summary["naive"]["p99_pos"] if summary["naive"]["p99_pos"] > 0 else float("nan")
+    met = ratio <= 0.1 and summary[dep]["mean_track_pos"] <= summary["blend"]["mean_track_pos"]
     eps = [e.id for e in store.episodes[: a.episodes]]
     text = "\n".join([
         "## Chunk switches: naive vs blend vs rtc (shipped model, held-out episodes)",
         "",
         f"Generated by `python -m benchmarks.bench_switch --episodes {a.episodes} --duration-s {a.duration_s:g}"
-        f"{'' if a.beta == RTCParams().beta else f' --beta {a.beta:g}'}`: checkpoint `{a.checkpoint.name}`, "
+        f"{'' if a.beta == RTCParams().beta else f' --beta {a.beta:g}'}"
+        f"{'' if a.schedule == RTCParams().schedule else f' --schedule {a.schedule}'}`: checkpoint `{a.checkpoint.name}`, "
         f"held-out recorder episodes {eps} of `{ds_dir.relative_to(ROOT) if ds_dir.is_relative_to(ROOT) else ds_dir}` "
         f"(seeds {SEED0}+), {platform.machine()} CPU, {wall:.0f} s wall. A ROS-free simulation with the policy in the "
         f"loop (why and how: the script's docstring): the real scheduler, ChunkPolicy and ChunkExecutor on a 30 Hz "
         f"grid; latency {a.latency_ms:g} ms obs -> chunk (the Stack section's p50) plus, for rtc, its measured extra "
-        f"action-step share of {a.action_ms:g} ms; rtc beta {a.beta:g}, d from the scheduler's p90 "
+        f"action-step share of {a.action_ms:g} ms; rtc with each method (`rtc.method`, docs/executor.md §14; "
+        f"{RTC_METHODS[0]} is the default), mask schedule {a.schedule}, guidance beta {a.beta:g}, d from the scheduler's p90 "
         f"(d used: {min(delays) if delays else '-'}..{max(delays) if delays else '-'} steps).",
         "",
         "Jumps: the command change at the switch tick, per-tick clamps off (the switch's own discontinuity), "
-        "max / p99 over switches. Tracking: commands (clamps as deployed) against the recorded commanded "
-        "trajectory, mean / p95 over ticks; hand tracking is the mean over joints.",
+        "max / p99 over switches. Any tick: the same change on every tick that follows a commanding tick (a jump "
+        "a method only moves into the chunk shows here). Tracking: commands (clamps as deployed) against the "
+        "recorded commanded trajectory, mean / p95 over ticks; hand tracking is the mean over joints.",
         "",
-        "| policy | switches | jump pos (m) max / p99 | jump rot (rad) max / p99 | jump hand (rad) max / p99 | "
-        "track pos (m) | track rot (rad) | track hand (rad) | late chunks | idle ticks |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| policy | switches | jump pos (m) max / p99 | any tick pos (m) max / p99 | jump rot (rad) max / p99 | "
+        "jump hand (rad) max / p99 | track pos (m) | track rot (rad) | track hand (rad) | late chunks | idle ticks |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
         *rows,
         "",
-        f"Chunk predictor compute on this machine during the run (ms, p50): world model {np.median(wm):.0f}; "
-        f"action steps of each rtc call {np.median(ra):.0f} vs a plain prediction of the same observation right "
-        f"after it {np.median(pa):.0f} (added {np.median(ra - pa):.0f} ms, ratio {np.median(ra / pa):.2f}x: one VJP "
-        f"through the action expert per step).",
+        f"Chunk predictor compute on this machine during the run (ms, p50): world model {np.median(wm):.0f}; action "
+        f"steps of each rtc call vs a plain prediction of the same observation right after it: {'; '.join(compute)} "
+        "(guidance: one VJP through the action expert per step; inpaint: none).",
         "",
-        f"Target: rtc p99 position jump <= 0.1 x naive with tracking no worse than blend: ratio {ratio:.2f}, "
-        f"tracking {summary['rtc']['mean_track_pos']:.4f} m vs blend {summary['blend']['mean_track_pos']:.4f} m: "
-        f"**{'met' if met else 'not met'}**.",
+        f"Target ({dep}): p99 position jump <= 0.1 x naive with tracking no worse than blend: ratio {ratio:.2f}, "
+        f"tracking {summary[dep]['mean_track_pos']:.4f} m vs blend {summary['blend']['mean_track_pos']:.4f} m: "
+        f"**{'met' if met else 'not met'}**. Largest change on any tick: {dep} {summary[dep]['max_step']:.4f} m, "
+        f"blend {summary['blend']['max_step']:.4f} m, naive {summary['naive']['max_step']:.4f} m.",
     ])
     if not a.no_doc:
         write_section(DOCS / "benchmarks.md", "switch-bench", text)

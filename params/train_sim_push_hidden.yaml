@@ -26,10 +26,13 @@ ablation:
     # time its obs->chunk (about 0.34 s, 10 ticks) is the synchronous client's pause per chunk; the synchronous client
     # also runs at 0.3 x, where that pause is about 3 ticks of simulated time
     vision_only_synchronous: {variant: vision_only, flags: [--synchronous], real_time_factor: [1.0, 0.3]}  # the authors' infer-then-play client
-    vision_only_rtc: {variant: vision_only, flags: [--switch-policy, rtc], real_time_factor: 1.0}   # real-time chunking at chunk switches
+    # real-time chunking at chunk switches, with Black et al.'s guidance (rtc.method guidance) and with the default
+    # soft-mask inpainting (docs/executor.md §14.6)
+    vision_only_rtc: {variant: vision_only, flags: [--switch-policy, rtc, -p, "inference_node:rtc.method:=guidance"], real_time_factor: 1.0}
+    vision_only_rtc_inpaint: {variant: vision_only, flags: [--switch-policy, rtc], real_time_factor: 1.0}
     vision_only_naive: {variant: vision_only, flags: [--switch-policy, naive], real_time_factor: 1.0}  # switch at once, no blend
     # the next inference only when the deadline needs it (no regular replan every 0.9 s): each chunk plays about
     # 54 - margin - latency steps, as much of it as the synchronous client plays, without its pauses
     vision_only_deadline: {variant: vision_only, flags: [-p, "inference_node:scheduler.max_replan_period_s:=0.0"], real_time_factor: 1.0}
     # rtc with the guidance clip at 2, where the open-loop prefix error was smallest (docs/executor.md §14.5)
-    vision_only_rtc_beta2: {variant: vision_only, flags: [--switch-policy, rtc, -p, "inference_node:rtc.beta:=2.0"], real_time_factor: 1.0}
+    vision_only_rtc_beta2: {variant: vision_only, flags: [--switch-policy, rtc, -p, "inference_node:rtc.method:=guidance", -p, "inference_node:rtc.beta:=2.0"], real_time_factor: 1.0}

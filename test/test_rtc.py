@@ -15,6 +15,7 @@ from dextacwam_ros.core.rtc import (
     RTCParams,
     SwitchPolicy,
     delay_steps,
+    mix_leftover,
     parse_switch_policy,
     reanchor_action_prefix,
     reanchor_prefix,
@@ -23,7 +24,7 @@ from dextacwam_ros.core.rtc import (
 )
 from dextacwam_ros.layout import load_layout
 from dextacwam_ros.model import ChunkPredictor, Observation, build_model, load_model_config
-from dextacwam_ros.model.rtc_sampler import guidance_weight, guided_sample, guided_velocity, rtc_predict
+from dextacwam_ros.model.rtc_sampler import guidance_weight, guided_sample, guided_velocity, inpaint_sample, rtc_predict
 
 # ---------------------------------------------------------------- mask
 
@@ -105,6 +106,7 @@ def test_delay_steps_from_measured_latency():
 def test_rtc_params_defaults_and_validation():
     p = RTCParams()
     assert (p.beta, p.execution_horizon, p.max_delay, p.schedule, p.chunk_len) == (5.0, 27, 20, "exp", 54)
+    assert p.method == "inpaint" and RTCParams(method="guidance").method == "guidance"
     np.testing.assert_array_equal(p.mask(8), soft_mask(54, 27, 8))
     assert RTCParams(beta=0).beta == 0.0
     bad = [
@@ -119,6 +121,7 @@ def test_rtc_params_defaults_and_validation():
         ({"execution_horizon": 40}, r"max_delay = 20 > .* = min\(40, 14\)"),
         ({"max_delay": -2}, r"max_delay = -2; expected >= 0"),
         ({"schedule": "poly"}, r"schedule: 'poly' is not a mask schedule"),
+        ({"method": "vjp"}, r"method: 'vjp' is not an RTC method; expected one of \['inpaint', 'guidance'\]"),
         ({"chunk_len": 2.5}, r"chunk_len: got float"),
     ]
     for kw, msg in bad:
@@ -393,6 +396,62 @@ def test_guided_sample_refuses_bad_arguments(toy):
         guided_sample(v, noise, sigmas, Y, W, beta=1.0)
 
 
+# ---------------------------------------------------------------- method inpaint
+
+
+def test_inpaint_sample_holds_the_prefix_and_w0_is_the_plain_sample(toy):
+    v, Y, noise, sigmas, W = toy
+    free = _euler(v, noise, sigmas)
+    assert torch.equal(inpaint_sample(v, noise, sigmas, Y, np.zeros(H_T)), free)  # W = 0: bit-identical
+    out = inpaint_sample(v, noise, sigmas, Y, W)
+    # the model's own last step, from a sample held on the target's noise path: on the frozen rows it lands near Y
+    assert float((free[:D_T] - Y[:D_T]).abs().max()) > 1.0
+    assert float((out[:D_T] - Y[:D_T]).abs().max()) < 0.1 * float((free[:D_T] - Y[:D_T]).abs().max())
+    # the smooth prior carries the prefix into the free rows next to it: closer to Y than the free sample there
+    band = slice(D_T, H_T - S_T)
+    assert float((out[band] - Y[band]).abs().mean()) < float((free[band] - Y[band]).abs().mean())
+    # the mix with the exact leftover makes the frozen rows Y exactly and leaves the free tail as sampled
+    mixed = mix_leftover(out.numpy(), Y[: H_T - S_T].numpy(), W)
+    np.testing.assert_array_equal(mixed[:D_T], Y[:D_T].numpy())
+    np.testing.assert_array_equal(mixed[H_T - S_T:], out[H_T - S_T:].numpy())
+
+
+def test_inpaint_with_an_independent_prior_leaves_the_free_tail_bit_identical():
+    """Rows that do not interact (diagonal prior): replacing the prefix cannot move the W = 0 rows at all."""
+    g = torch.Generator().manual_seed(1)
+    k = torch.rand(H_T, A_T, generator=g, dtype=torch.float64) + 0.5
+    mu = torch.randn(H_T, A_T, generator=g, dtype=torch.float64)
+
+    def v(x: torch.Tensor, sigma: float) -> torch.Tensor:
+        x0 = mu + (1 - sigma) * k / ((1 - sigma) ** 2 * k + sigma**2) * (x - (1 - sigma) * mu)
+        return (x - x0) / sigma
+
+    noise = torch.randn(H_T, A_T, generator=g, dtype=torch.float64)
+    Y = mu + torch.randn(H_T, A_T, generator=g, dtype=torch.float64)
+    sigmas = torch.linspace(1, 0, 11, dtype=torch.float64)
+    W = soft_mask(H_T, S_T, D_T)
+    free, out = _euler(v, noise, sigmas), inpaint_sample(v, noise, sigmas, Y, W)
+    assert torch.equal(out[H_T - S_T:], free[H_T - S_T:])
+    err, err_free = float((out[:D_T] - Y[:D_T]).abs().max()), float((free[:D_T] - Y[:D_T]).abs().max())
+    assert err < 0.25 * err_free and err_free > 1.0, (err, err_free)
+
+
+def test_inpaint_sample_and_mix_refuse_bad_arguments(toy):
+    v, Y, noise, sigmas, W = toy
+    with pytest.raises(InputError, match=r"weights: expected values in \[0, 1\] for inpainting"):
+        inpaint_sample(v, noise, sigmas, Y, 2 * W)
+    with pytest.raises(InputError, match=r"target: contains non-finite values"):
+        inpaint_sample(v, noise, sigmas, torch.full_like(Y, float("nan")), W)
+    with pytest.raises(RTCParamError, match=r"sigmas: expected strictly decreasing"):
+        inpaint_sample(v, noise, sigmas.flip(0), Y, W)
+    a, left = np.zeros((H_T, A_T)), np.ones((H_T - S_T, A_T))
+    np.testing.assert_allclose(mix_leftover(a, left, W)[:, 0], np.r_[W[: H_T - S_T], np.zeros(S_T)])
+    with pytest.raises(InputError, match=r"0 from row 27 on"):
+        mix_leftover(a, left, np.ones(H_T))
+    with pytest.raises(InputError, match=r"expected \[H, A\] and \[k <= H, A\]"):
+        mix_leftover(a, left[:, :2], W)
+
+
 # ---------------------------------------------------------------- rtc_predict on the micro model
 
 
@@ -464,5 +523,23 @@ def test_rtc_predict_guides_the_prefix_with_one_dit_pass(micro, monkeypatch):
     assert np.isfinite(out.prefix_err_rms)
     with pytest.raises(InputError, match=r"weights: non-zero weight on rows 20"):
         rtc_predict(pred, obs, y[:20], W, beta=1.0)
+    with pytest.raises(RTCParamError, match=r"method: 'vjp'; expected 'inpaint' or 'guidance'"):
+        rtc_predict(pred, obs, y, W, beta=1.0, method="vjp")
     with pytest.raises(InputError, match=rf"prev_prefix_norm: shape \[27, 5\]; expected \[k <= {H}, {A}\]"):
         rtc_predict(pred, obs, y[:, :5], W, beta=1.0)
+
+
+def test_rtc_predict_inpaint_holds_the_prefix_without_autograd(micro, monkeypatch):
+    cfg, m = micro
+    pred = ChunkPredictor(m)
+    obs = _obs(cfg)
+    H, s, d = cfg.action_chunk, 27, 8
+    y = pred.predict(obs, seed=7).actions[s:]
+    free = pred.predict(obs).actions
+    calls = _count_world_model_calls(monkeypatch, m)
+    W = soft_mask(H, s, d)
+    with torch.inference_mode():  # no VJP: it runs where the guidance cannot
+        out = rtc_predict(pred, obs, y, W, beta=5.0, method="inpaint")
+    assert calls[0] == 1 and out.guidance_weights == []
+    assert np.isfinite(out.actions).all()
+    assert np.abs(out.actions[:d] - y[:d]).mean() < 0.5 * np.abs(free[:d] - y[:d]).mean()

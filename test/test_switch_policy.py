@@ -220,9 +220,11 @@ def test_record_chunk_counts_late_arrivals_and_forgets_across_a_restart() -> Non
 # ---------------------------------------------------------------- rtc on a real model
 
 
-def test_rtc_policy_chunk_matches_the_previous_prefix_on_the_real_model() -> None:
+@pytest.mark.parametrize("method", ["inpaint", "guidance"])
+def test_rtc_policy_chunk_matches_the_previous_prefix_on_the_real_model(method: str) -> None:
     """ChunkPolicy with switch_policy rtc (seeded micro model): a second chunk, s steps after the first and with a
-    moved anchor, plays the first chunk's leftover for its first d steps (absolute poses and hand targets)."""
+    moved anchor, plays the first chunk's leftover for its first d steps (absolute poses and hand targets): exactly
+    with method inpaint (the mix), closer than an unguided chunk with guidance."""
     import torch
 
     from dextacwam_ros.model import Observation
@@ -230,7 +232,7 @@ def test_rtc_policy_chunk_matches_the_previous_prefix_on_the_real_model() -> Non
     from dextacwam_ros.policy.loading import ModelSource
 
     pol = ChunkPolicy(LAY, PolicyParams(num_steps=5, warmup_runs=0), ModelSource(model_config="micro", checkpoint="none"),
-                      ["head"], SwitchParams("rtc"), RTCParams(beta=5.0))
+                      ["head"], SwitchParams("rtc"), RTCParams(beta=5.0, method=method))
     cfg = pol.cfg
     g = torch.Generator().manual_seed(0)
     h, w = cfg.latent_hw
@@ -262,6 +264,8 @@ def test_rtc_policy_chunk_matches_the_previous_prefix_on_the_real_model() -> Non
         return float(pos), float(hand)
 
     (pos, hand), (pos_free, hand_free) = errors(out.chunk), errors(free.chunk)
+    if method == "inpaint":
+        assert pos < 1e-5 and hand < 1e-5 < pos_free, (pos, hand, pos_free)  # float32 chunk arithmetic
     assert pos < 0.5 * pos_free, (pos, pos_free)  # m, worst arm and step
     assert hand < 0.5 * hand_free, (hand, hand_free)  # rad, mean over joints and steps
 

@@ -30,6 +30,9 @@ from dextacwam_ros.layout import Layout
 Array = NDArray[np.float64]
 
 MASK_SCHEDULES = ("exp", "linear", "ones", "zeros")
+# how a chunk is tied to the leftover prefix (docs/executor.md §14.3, §14.6): "inpaint" (default, measured better
+# with the shipped model) or "guidance" (Black et al.'s vector-Jacobian guidance)
+RTC_METHODS = ("inpaint", "guidance")
 _CEIL_TOL = 1e-9  # latency/period = 2.0000000001 from float rounding is 2 steps, not 3
 
 
@@ -149,16 +152,22 @@ def delay_steps(latency_s_quantile: float, period_s: float, max_steps: int | Non
 
 @dataclass(frozen=True)
 class RTCParams:
-    """RTC settings (inference_node parameters `rtc.<field>` for beta, max_delay, schedule). beta: guidance
-    weight clip β (5 for the deployed 5 flow steps, as Kinetix; LeRobot: 10 for 10 steps); execution_horizon: nominal s
+    """RTC settings (inference_node parameters `rtc.<field>` for beta, max_delay, schedule, method). method: inpaint
+    or guidance (docs/executor.md §14.3, §14.6); beta: guidance weight clip β, method guidance only (5 for the
+    deployed 5 flow steps, as Kinetix; LeRobot: 10 for 10 steps); execution_horizon: nominal s
     (27 steps = the scheduler's 0.9 s cadence at 30 Hz); max_delay: the largest d used (a larger measured d is
     clipped and flagged); schedule: mask schedule; chunk_len: H."""
 
-    beta: float = param(5.0, "RTC guidance weight clip beta (Kinetix: 5 for 5 flow steps, LeRobot: 10 for 10; 0: no guidance)")
+    beta: float = param(5.0, "RTC guidance weight clip beta, method guidance only (Kinetix: 5 for 5 flow steps, LeRobot: "
+                        "10 for 10; 0: no guidance)")
     execution_horizon: int = 27
     max_delay: int = param(20, "largest RTC delay d in steps; a larger measured delay is clipped and counted "
                            "(rtc.delay_clipped)")
     schedule: str = param("exp", "RTC soft mask schedule", choices=MASK_SCHEDULES)
+    method: str = param("inpaint", "how RTC ties the new chunk to the leftover prefix: inpaint (soft-mask "
+                        "replacement while sampling, then the mask-weighted mix with the exact leftover; no extra "
+                        "compute) or guidance (one vector-Jacobian product per flow step, clipped at beta)",
+                        choices=RTC_METHODS)
     chunk_len: int = 54
 
     def __post_init__(self) -> None:
@@ -168,6 +177,8 @@ class RTCParams:
         if not math.isfinite(float(b)) or float(b) < 0:
             raise RTCParamError(f"beta = {b!r}; expected a finite value >= 0 (0 disables guidance)")
         object.__setattr__(self, "beta", float(b))
+        if self.method not in RTC_METHODS:
+            raise RTCParamError(f"method: {self.method!r} is not an RTC method; expected one of {list(RTC_METHODS)}")
         if self.schedule not in MASK_SCHEDULES:
             raise RTCParamError(f"schedule: {self.schedule!r} is not a mask schedule; expected one of "
                                 f"{list(MASK_SCHEDULES)}")
@@ -270,6 +281,12 @@ def rtc_target(
     barely moved (the stats' spread floor, 1e-3: e.g. the rotation of an arm that keeps its orientation) maps
     a re-anchoring change of 0.01 to 20 normalised units; unclipped, such a target pulls every dimension of
     the chunk through the guidance's vector-Jacobian product towards a value the policy never outputs."""
+    return normalised_target(rtc_leftover(prev_actions_raw, s, T_prev, T_new, layout), layout, normalize, clip)
+
+
+def rtc_leftover(prev_actions_raw: Array, s: int, T_prev: Array, T_new: Array, layout: Layout) -> Array:
+    """The previous chunk's rows s … H−1 (raw, denormalised [H, A]), re-anchored onto T_new: [H − s, A] float64,
+    row i what the executor plays at the new chunk's step i while the previous chunk lasts."""
     a = np.asarray(prev_actions_raw, dtype=np.float64)
     H = layout.chunk_len
     if a.ndim != 2 or a.shape[0] != H:
@@ -277,14 +294,24 @@ def rtc_target(
     s = _int_param("s (execution horizon)", s, 1)
     if s > H:
         raise RTCParamError(f"s (execution horizon) = {s} > H = {H}")
-    left = reanchor_action_prefix(a[s:], T_prev, T_new, layout)
-    y = np.zeros((H, a.shape[1]), dtype=np.float32)
+    return reanchor_action_prefix(a[s:], T_prev, T_new, layout)
+
+
+def normalised_target(left: Array, layout: Layout, normalize: Callable[[Array], Array], clip: float = 0.0) -> Array:
+    """rtc_leftover's rows [k, A] as the guidance target Y [H, A] (float32, normalised; rows k … H−1 are 0),
+    clipped to ±clip when clip > 0 (rtc_target)."""
+    H = layout.chunk_len
+    left = np.asarray(left, dtype=np.float64)
+    if left.ndim != 2 or left.shape[0] > H:
+        raise InputError(f"leftover: shape {left.shape}; expected [k <= {H}, A]")
+    s, A = H - left.shape[0], left.shape[1]
+    y = np.zeros((H, A), dtype=np.float32)
     if left.shape[0]:
         # normalised as a whole chunk, so row i gets the stats of step i (per-step stats) of the new chunk
-        full = np.concatenate([left, np.broadcast_to(left[-1:], (s, a.shape[1]))]) if s else left
+        full = np.concatenate([left, np.broadcast_to(left[-1:], (s, A))]) if s else left
         yn = np.asarray(normalize(full), dtype=np.float32)
-        if yn.shape != (H, a.shape[1]):
-            raise InputError(f"normalize returned shape {yn.shape}; expected {(H, a.shape[1])}")
+        if yn.shape != (H, A):
+            raise InputError(f"normalize returned shape {yn.shape}; expected {(H, A)}")
         y[: left.shape[0]] = yn[: left.shape[0]]
     if clip > 0:
         np.clip(y, -clip, clip, out=y)
@@ -294,12 +321,31 @@ def rtc_target(
 class Guidance(NamedTuple):
     """What the guided sampler needs for one new chunk: target rows [H − s, A] (normalised float32, row i for the
     new chunk's step i), weights W [H], the horizon s and the delay d (`delay.steps`; `delay.clipped` flags a
-    measured delay the mask could not honour)."""
+    measured delay the mask could not honour); leftover: the same rows raw and unclipped [H − s, A] (float64,
+    re-anchored), which method inpaint mixes into the chunk (`mix_leftover`)."""
 
     target: NDArray[np.float32]
     weights: Array
     s: int
     delay: DelaySteps
+    leftover: Array
+
+
+def mix_leftover(actions_raw: Array, leftover: Array, weights: Array) -> Array:
+    """Method inpaint's last step, in raw action space: rows i < k of actions_raw [H, A] become
+    W_i·leftover_i + (1 − W_i)·actions_i (leftover [k, A], the re-anchored rows the executor is playing; W [H]
+    with W_i = 0 for i ≥ k); rows k … H−1 are unchanged. The frozen rows (W = 1) are then exactly the commands
+    the previous chunk plays at those times, whatever the policy's clip did to the model's own sample."""
+    a = np.array(actions_raw, dtype=np.float64)
+    left = np.asarray(leftover, dtype=np.float64)
+    w = np.asarray(weights, dtype=np.float64)
+    H, k = a.shape[0], left.shape[0]
+    if a.ndim != 2 or left.ndim != 2 or left.shape[1] != a.shape[1] or k > H:
+        raise InputError(f"mix_leftover: actions {a.shape}, leftover {left.shape}; expected [H, A] and [k <= H, A]")
+    if w.shape != (H,) or not np.all(np.isfinite(w)) or (w < 0).any() or (w > 1).any() or (w[k:] != 0).any():
+        raise InputError(f"mix_leftover: weights need shape ({H},), values in [0, 1] and 0 from row {k} on")
+    a[:k] = w[:k, None] * left + (1.0 - w[:k, None]) * a[:k]
+    return a
 
 
 class PrefixGuide:
@@ -354,10 +400,11 @@ class PrefixGuide:
         d = self.params.delay(delay_s, P / 1e9, s)
         if d.clipped:
             self.counters["delay_clipped"] += 1
-        y = rtc_target(prev, s, T_prev, anchors, self.layout, self.normalize, self.target_clip)[: H - s]
+        left = rtc_leftover(prev, s, T_prev, anchors, self.layout)
+        y = normalised_target(left, self.layout, self.normalize, self.target_clip)[: H - s]
         self.counters["guided"] += 1
         self.last_reason = "guided"
-        return Guidance(y, soft_mask(H, s, d.steps, self.params.schedule), s, d)
+        return Guidance(y, soft_mask(H, s, d.steps, self.params.schedule), s, d, left)
 
     def _none(self, reason: str) -> None:
         self.counters[reason] += 1
@@ -367,6 +414,7 @@ class PrefixGuide:
 
 __all__ = [
     "MASK_SCHEDULES",
+    "RTC_METHODS",
     "DelaySteps",
     "Guidance",
     "PrefixGuide",
@@ -378,7 +426,10 @@ __all__ = [
     "delay_steps",
     "parse_switch_policy",
     "reanchor_action_prefix",
+    "mix_leftover",
+    "normalised_target",
     "reanchor_prefix",
+    "rtc_leftover",
     "rtc_target",
     "soft_mask",
 ]

@@ -11,6 +11,11 @@ in flow time τ = 1 − σ (0 noise, 1 data) with v_τ = dx/dτ = −v_σ. Per s
 
 so that the Euler step x + (σ_next − σ)·(v_σ − w·g) = x + (σ − σ_next)·w·g moves x along +g,
 towards the target prefix Y. Everything happens in normalised action space.
+
+Method inpaint (`inpaint_sample`, the default; docs/executor.md §14.6) replaces the guidance by soft-mask
+replacement: after each Euler step to a noise level σ' > 0, x ← W⊙x_Y(σ') + (1 − W)⊙x with
+x_Y(σ') = (1 − σ')·Y + σ'·x_init, the target on the same noise path as the sample. The model sees the leftover
+prefix at every step and samples the rest to fit it; no VJP runs.
 """
 
 from __future__ import annotations
@@ -132,6 +137,39 @@ def guided_sample(
     return x
 
 
+def inpaint_sample(
+    velocity_fn: VelocityFn,
+    x_init: torch.Tensor,
+    sigmas: torch.Tensor | Sequence[float],
+    target: torch.Tensor | np.ndarray,
+    weights: torch.Tensor | np.ndarray | Sequence[float],
+) -> torch.Tensor:
+    """Soft-mask inpainting Euler sampling (method inpaint): the plain Euler step, then, at every intermediate noise
+    level σ' > 0, x ← W⊙((1 − σ')·Y + σ'·x_init) + (1 − W)⊙x. The last step (σ' = 0) is the model's own: the
+    caller mixes the exact leftover in (core.rtc.mix_leftover), in raw action space. Shapes as guided_sample;
+    W = 0 everywhere gives exactly the unguided sample."""
+    if not isinstance(x_init, torch.Tensor) or not x_init.is_floating_point() or x_init.dim() < 2:
+        raise InputError("x_init: expected a float tensor [..., H, A]")
+    s = _sigma_list(sigmas)
+    y = torch.as_tensor(target).to(device=x_init.device, dtype=x_init.dtype)
+    if y.dim() > x_init.dim() or tuple(y.shape[-2:]) != tuple(x_init.shape[-2:]):
+        raise InputError(f"target: shape {list(y.shape)}; expected [{x_init.shape[-2]}, {x_init.shape[-1]}]")
+    if not torch.isfinite(y).all():
+        raise InputError("target: contains non-finite values")
+    y = y.expand_as(x_init)
+    w_mask = _weights_like(weights, x_init)
+    if (w_mask > 1).any():
+        raise InputError("weights: expected values in [0, 1] for inpainting")
+    x0 = x_init.detach()
+    x = x0
+    with torch.no_grad():
+        for i in range(len(s) - 1):
+            x = x + (s[i + 1] - s[i]) * velocity_fn(x, s[i])
+            if s[i + 1] > 0.0:
+                x = w_mask * ((1.0 - s[i + 1]) * y + s[i + 1] * x0) + (1.0 - w_mask) * x
+    return x
+
+
 @dataclass
 class RTCChunkResult(ChunkResult):
     """A guided chunk: ChunkResult plus the per-step guidance weights and the weighted prefix error."""
@@ -147,9 +185,11 @@ def rtc_predict(
     weights: torch.Tensor | np.ndarray | Sequence[float],
     beta: float,
     seed: int | None = None,
+    method: str = "guidance",
 ) -> RTCChunkResult:
-    """ChunkPredictor.predict with RTC guidance: the DiT runs once (the predictor's cached K/V), then every
-    Euler step runs the action expert on the cache, plus one VJP through it where the guidance weight is > 0.
+    """ChunkPredictor.predict with RTC: the DiT runs once (the predictor's cached K/V), then every Euler step runs
+    the action expert on the cache, plus, with method "guidance", one VJP through it where the guidance weight is
+    > 0; method "inpaint" runs inpaint_sample instead (beta unused; the caller mixes the leftover in).
 
     prev_prefix_norm: [k, A] (k ≤ H) normalised target rows, row i for the new chunk's step i (core.rtc.rtc_target);
     rows k … H−1 are taken as 0 and must have weight 0. weights: [H] or [H, A]. beta = 0 gives exactly
@@ -185,7 +225,12 @@ def rtc_predict(
         return m.action_expert(xs.to(state.dtype), sig, state, cache).float()
 
     ws: list[float] = []
-    x = guided_sample(velocity, x, predictor.sigmas, target.to(x.device), w_host, beta, trace=ws)
+    if method == "inpaint":
+        x = inpaint_sample(velocity, x, predictor.sigmas, target.to(x.device), w_host)
+    elif method == "guidance":
+        x = guided_sample(velocity, x, predictor.sigmas, target.to(x.device), w_host, beta, trace=ws)
+    else:
+        raise RTCParamError(f"method: {method!r}; expected 'inpaint' or 'guidance'")
     predictor._sync()
     t2 = time.perf_counter()
     actions = x[0].detach().float().cpu().numpy().astype(np.float32)
@@ -197,4 +242,5 @@ def rtc_predict(
                           guidance_weights=ws, prefix_err_rms=err)
 
 
-__all__ = ["RTCChunkResult", "VelocityFn", "guidance_weight", "guided_sample", "guided_velocity", "rtc_predict"]
+__all__ = ["RTCChunkResult", "VelocityFn", "guidance_weight", "guided_sample", "guided_velocity", "inpaint_sample",
+           "rtc_predict"]

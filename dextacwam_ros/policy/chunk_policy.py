@@ -24,7 +24,7 @@ from dextacwam_ros.core.memory import MemoryWindow
 from dextacwam_ros.core.norm_table import load_norm_table
 from dextacwam_ros.core.params import param
 from dextacwam_ros.core.preprocess import joints_by_group, state_token_row, state_vector
-from dextacwam_ros.core.rtc import PrefixGuide, RTCParamError, RTCParams, SwitchParams, SwitchPolicy
+from dextacwam_ros.core.rtc import PrefixGuide, RTCParamError, RTCParams, SwitchParams, SwitchPolicy, mix_leftover
 from dextacwam_ros.layout import Layout, params_dir, resolve_package_file
 from dextacwam_ros.policy.loading import ModelSource, load_world_action_model
 from dextacwam_ros.policy.observation import RawObservation
@@ -186,12 +186,16 @@ class ChunkPolicy:
             else:
                 from dextacwam_ros.model.rtc_sampler import rtc_predict
 
-                res = rtc_predict(self.predictor, model_obs, g.target, g.weights, self.rtc_params.beta)
+                res = rtc_predict(self.predictor, model_obs, g.target, g.weights, self.rtc_params.beta,
+                                  method=self.rtc_params.method)
                 info = RTCInfo(True, "guided", g.s, g.delay.steps, g.delay.raw, res.prefix_err_rms)
         else:
             res = self.predictor.predict(model_obs)
         a, n_clip = self.clip(res.actions)
         raw = self.stats.denormalize_chunk(a)
+        if info is not None and info.guided and self.rtc_params.method == "inpaint":
+            # the frozen rows become the commands the executor is playing, unclipped (docs/executor.md §14.6)
+            raw = mix_leftover(raw, g.leftover, g.weights)
         self.chunks += 1
         chunk = chunk_from_action(raw, self.layout, t_obs_ns, self.chunks, now_ns)
         if self.switch is SwitchPolicy.RTC:
