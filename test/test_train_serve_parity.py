@@ -275,16 +275,14 @@ def test_shipped_checkpoint_first_window_matches(world, shipped_first_window) ->
 
 
 def test_bf16_compute_leaves_the_camera_latents_unchanged(world, bf16_first_window) -> None:
-    """The VAE stays float32 whatever ModelSource.dtype says (DexTacWAM.set_compute_dtype, TactileModel.set_compute_dtype)."""
+    """The VAE stays float32 whatever ModelSource.dtype says (DexTacWAM.set_compute_dtype, load_tactile_model)."""
     clean, _ = train_row(world, 0)
     v = len(CAMERAS)
     assert slot_report(bf16_first_window[:v], clean[:v], views(world)[:v], "t=0 bf16 compute") == []
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason="dtype skew (tactile only): ModelSource.dtype bfloat16 runs "
-                   "the compressor in bfloat16 (TactileModel.set_compute_dtype; DexTacWAM.compress casts the finger "
-                   "latents to it), while build_latent_cache compressed in float32")
 def test_bf16_compute_tactile_latents_match(world, bf16_first_window) -> None:
+    """The compressor computes in float32 under ModelSource.dtype bfloat16, as build_latent_cache compressed."""
     clean, _ = train_row(world, 0)
     v = len(CAMERAS)
     lines = slot_report(bf16_first_window[v:], clean[v:], views(world)[v:], "t=0 bf16 compute")

@@ -65,10 +65,14 @@ class DexTacWAM(nn.Module):
         return next(self.vae.encoder.parameters()).dtype
 
     def set_compute_dtype(self, dtype: torch.dtype, vae_dtype: torch.dtype | None = None) -> DexTacWAM:
-        """Cast compressor, world model and action expert to dtype; the VAE (+ adapter) to vae_dtype."""
-        for part in (self.compressor, self.world_model, self.action_expert):
+        """Cast world model and action expert to dtype; the VAE (+ adapter) to vae_dtype. The compressor stays
+        float32: the training stages cache its float32 outputs (docs/architecture.md decision 20), and it is small
+        (6.9 M parameters at paper scale)."""
+        for part in (self.world_model, self.action_expert):
             if part is not None:
                 part.to(dtype)
+        if self.compressor is not None:
+            self.compressor.float()
         if vae_dtype is not None:
             self.vae.to(vae_dtype)
             if self.gray_to_rgb is not None:
@@ -151,13 +155,14 @@ class DexTacWAM(nn.Module):
         if not 1 <= t <= cfg.t_lat:
             raise ObservationError(f"finger_latents: T={t}; expected 1..{cfg.t_lat} latent slots")
         z = as_float_tensor("finger_latents", finger_latents, (cfg.fingers_per_hand, cfg.latent_channels, t, h, w))
+        cdt = next(self.compressor.parameters()).dtype  # float32 after set_compute_dtype
         pose = None
         if hand_pose is not None:
             p = cfg.hand_pose_dim
             hp = torch.as_tensor(hand_pose)
             pose = as_float_tensor("hand_pose", hp, (t, p) if hp.dim() == 2 else (p,))
-            pose = pose.to(self.device, self.dtype)[None]
-        out = self.compressor(z.to(self.device, self.dtype)[None], pose)
+            pose = pose.to(self.device, cdt)[None]
+        out = self.compressor(z.to(self.device, cdt)[None], pose)
         return out[0].to(z.dtype)
 
     # ---- world-model inputs -------------------------------------------------------------------------
@@ -224,8 +229,8 @@ def build_model(
 ) -> DexTacWAM:
     """Build DexTacWAM deterministically from cfg (eval mode); device="meta" allocates nothing.
 
-    dtype (e.g. torch.bfloat16) casts the compressor, world model and action expert after the
-    seeded fp32 init; vae_dtype does the same for the frozen VAE (default: left in float32).
+    dtype (e.g. torch.bfloat16) casts the world model and action expert after the seeded fp32 init (the
+    compressor stays float32); vae_dtype does the same for the frozen VAE (default: left in float32).
     """
     dev = torch.device(device)
     with torch.random.fork_rng(devices=[]):

@@ -23,7 +23,7 @@ from dextacwam_ros.model.checkpoint_meta import checkpoint_config
 from dextacwam_ros.model.config import ModelConfig, load_model_config
 from dextacwam_ros.model.dextacwam import DexTacWAM, build_model
 from dextacwam_ros.model.errors import CheckpointError
-from dextacwam_ros.policy.loading import ModelSource, compute_dtype, set_torch_threads, trim_heap
+from dextacwam_ros.policy.loading import ModelSource, set_torch_threads, trim_heap
 
 # the checkpoint's sub-modules this model reads
 PARTS = ("gray_to_rgb", "vae.encoder", "vae.latents_mean", "vae.latents_std", "compressor")
@@ -65,9 +65,6 @@ class TactileModel(nn.Module):
     def vae_dtype(self) -> torch.dtype:
         return self.gray_to_rgb.conv.weight.dtype
 
-    def set_compute_dtype(self, dtype: torch.dtype) -> TactileModel:
-        self.compressor.to(dtype)  # the VAE and the adapter stay float32
-        return self
 
     @classmethod
     def from_model(cls, model: DexTacWAM) -> TactileModel:
@@ -111,9 +108,10 @@ def load_tactile_model(src: ModelSource) -> tuple[TactileModel, Any, str]:
         model = TactileModel.from_model(build_model(load_model_config(src.model_config), seed=int(src.model_seed)))
         source = (f"seeded model from config '{src.model_config}' (seed {src.model_seed}, "
                   "no checkpoint: untrained weights)")
-    dtype = compute_dtype(src.dtype, src.device)
-    model = model.to(src.device).set_compute_dtype(dtype)
-    return model, stats, f"{source}, {str(dtype).replace('torch.', '')} on {src.device}"
+    # every tactile part computes in float32 whatever src.dtype says: the training stages cached the compressor's
+    # float32 outputs, and the parts are small (docs/architecture.md decision 20)
+    model = model.to(src.device).float()
+    return model, stats, f"{source}, float32 on {src.device}"
 
 
 def load_compression(src: ModelSource, layout: Layout) -> tuple[TactileCompression, str]:
