@@ -130,7 +130,9 @@ def counter_checks(bag: dict[str, int], run: dict, topics: dict[str, str], publi
             ("chunks, monitor's count", bag.get(topics["chunk"], 0), run["chunks_received"], 0),
             ("all recorded messages, monitor's count", sum(bag.values()), run["recorded_messages"], 0),
             *((f"EE targets {k[3:]}, monitor's hand commands", bag.get(v, 0), cmd, 0) for k, v in topics.items() if k.startswith("ee:")),
-            (f"hand commands, executor's count (ticks after its first chunk; +-{tol})", bag.get(topics["hand"], 0), published, tol)]
+            (f"hand commands, executor's count (ticks after its first chunk; +-{tol})", bag.get(topics["hand"], 0), published, tol),
+            (f"hand commands + those the monitor did not receive (run.commands_not_received), executor's count (+-{tol})",
+             bag.get(topics["hand"], 0) + (run.get("commands_not_received") or 0), published, tol)]
     return [(what, b, c, c is not None and abs(b - c) <= t) for what, b, c, t in rows]
 
 

@@ -68,12 +68,17 @@ def test_window_p99s_takes_non_overlapping_windows_after_warm_up():
 
 def test_counter_checks_find_a_missing_command():
     topics = {"hand": "/h", "chunk": "/c", "ee:left": "/l", "ee:right": "/r"}
-    run = {"commands": 100, "chunks_received": 10, "recorded_messages": 330}
+    run = {"commands": 100, "chunks_received": 10, "recorded_messages": 330, "commands_not_received": 0}
     ok = counter_checks({"/h": 100, "/c": 10, "/l": 100, "/r": 100, "/lat": 20}, run, topics, published=110, tol=30)
-    assert [r[3] for r in ok] == [True] * 6
+    assert [r[3] for r in ok] == [True] * 7
     bad = counter_checks({"/h": 99, "/c": 10, "/l": 100, "/r": 100, "/lat": 20}, run, topics, published=140, tol=30)
-    assert [r[3] for r in bad] == [False, True, False, True, True, False]  # one lost command; 41 more published than recorded
+    # one lost command; 41 more published than recorded, and the monitor saw no gap for them
+    assert [r[3] for r in bad] == [False, True, False, True, True, False, False]
     assert not counter_checks({"/h": 100, "/c": 10, "/l": 100, "/r": 100, "/lat": 20}, run, topics, None, 30)[-1][3]
+    # a monitor that fell behind: 40 commands missing from the bag, all of them seen as gaps in the stamps
+    behind = counter_checks({"/h": 100, "/c": 10, "/l": 100, "/r": 100, "/lat": 20},
+                            {**run, "commands_not_received": 40}, topics, published=140, tol=30)
+    assert [r[3] for r in behind] == [True, True, True, True, True, False, True]
 
 
 def test_newest_takes_the_snapshot_with_the_larger_count():

@@ -32,6 +32,21 @@ def test_a_change_over_missed_commands_is_judged_per_tick_of_the_executor():
     assert rep["commands"] == 2 and rep["command_span_s"] == round(2 * P / 1e9, 3) and rep["non_finite_commands"] == 1
 
 
+def test_commands_not_received_are_the_stamp_gaps_the_executor_did_not_make():
+    r = RunReport(P)
+    for k in (0, 1, 2, 5, 6, 9):  # ticks 3, 4, 7, 8 brought no command here
+        r.hand_command(k * P, np.zeros(3))
+    run = r.report()["run"]
+    assert run["command_gap_ticks"] == 4 and run["commands_not_received"] is None  # the executor has not reported
+    r.latency_values("executor_node", {"executor.ticks": "12", "command_gap_ticks": "1"})  # it skipped one of them
+    assert r.report()["run"]["commands_not_received"] == 3
+    r.latency_values("executor_node", {"executor.ticks": "12"})  # no gap of its own: every gap is a loss here
+    assert r.report()["run"]["commands_not_received"] == 4
+    r.hand_command(2 * P, np.zeros(3))  # a clock that went back (a looped bag on simulated time): no gap
+    r.hand_command(3 * P, np.zeros(3))
+    assert r.report()["run"]["command_gap_ticks"] == 4
+
+
 def test_the_run_report_stays_bounded_over_a_long_run():
     r = RunReport(P, window=100, max_changes=5)
     sizes = []

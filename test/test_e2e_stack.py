@@ -17,6 +17,7 @@ from stack_harness import header_stamps, on_tick_grid, run_demo
 from dextacwam_ros.bagio import open_bag
 from dextacwam_ros.core.chunk import RejectReason
 from dextacwam_ros.core.executor import ExecutorParams
+from dextacwam_ros.core.run_report import command_gap_ticks
 from dextacwam_ros.layout import load_layout
 
 pytestmark = pytest.mark.timeout(600)
@@ -44,6 +45,10 @@ def test_commands_lie_on_the_tick_grid_and_start_only_after_the_first_chunk(demo
     assert chunk_t0
     if len(chunk_t0) == float(ex["executor.accepted"]) + float(ex["executor.rejected"]):
         assert stamps[0] >= chunk_t0[0] - lay.period_ns // 2
+    # the ticks between received commands that brought none, counted by the monitor as the bag holds them
+    gaps = sum(command_gap_ticks(a, b, lay.period_ns) for a, b in zip([None, *stamps[:-1]], stamps, strict=True))
+    assert rep["run"]["command_gap_ticks"] == gaps, (rep["run"], gaps)
+    assert isinstance(rep["run"]["commands_not_received"], int) and 0 <= rep["run"]["commands_not_received"] <= gaps
     for h in lay.hands:  # the arms are commanded on the same grid
         arm = header_stamps(record, lay.topic("ee_target", hand=h))
         assert on_tick_grid(arm, lay.period_ns) and all((s - stamps[0]) % lay.period_ns == 0 for s in arm)

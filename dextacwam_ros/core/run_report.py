@@ -66,6 +66,12 @@ HEADLINE = (
 )
 
 
+def command_gap_ticks(prev_ns: int | None, t_ns: int, period_ns: int) -> int:
+    """Ticks strictly between two command stamps (0 for consecutive ticks, the first command or a clock that went
+    back): the executor counts them for what it published, the monitor for what it received."""
+    return 0 if prev_ns is None else max(0, round((t_ns - prev_ns) / period_ns) - 1)
+
+
 @dataclass
 class _Stream:
     """First/last stamp, count and the previous value of one command stream."""
@@ -74,11 +80,13 @@ class _Stream:
     last_ns: int | None = None
     count: int = 0
     prev: Any = None
+    gap_ticks: int = 0  # ticks between consecutive received commands that brought none (skipped or not received)
 
     def ticks_since_last(self, t_ns: int, period_ns: int) -> int:
         return 0 if self.last_ns is None else max(0, round((t_ns - self.last_ns) / period_ns))
 
-    def note(self, t_ns: int, value: Any) -> None:
+    def note(self, t_ns: int, value: Any, period_ns: int) -> None:
+        self.gap_ticks += command_gap_ticks(self.last_ns, t_ns, period_ns)
         self.first_ns = t_ns if self.first_ns is None else self.first_ns
         self.last_ns, self.prev = t_ns, value
         self.count += 1
@@ -117,7 +125,7 @@ class RunReport:
         if s.prev is not None and n:
             self.max_step["trans_m"] = max(self.max_step["trans_m"], float(np.linalg.norm(T[:3, 3] - s.prev[:3, 3])) / n)
             self.max_step["rot_rad"] = max(self.max_step["rot_rad"], float(se3.rotation_angle(s.prev[:3, :3].T @ T[:3, :3])) / n)
-        s.note(t_ns, T)
+        s.note(t_ns, T, self.period_ns)
 
     def hand_command(self, t_ns: int, q: np.ndarray) -> bool:
         """One hand joint command stamped with its tick time; False (counted) when not finite."""
@@ -130,7 +138,7 @@ class RunReport:
             self.max_step["hand_rad"] = max(self.max_step["hand_rad"], float(np.abs(q - s.prev).max()) / n)
         if s.last_ns is not None:
             self.cmd_period.add((t_ns - s.last_ns) / 1e6)
-        s.note(t_ns, q)
+        s.note(t_ns, q, self.period_ns)
         return True
 
     def chunk(self, t_obs_ns: int) -> None:
@@ -175,6 +183,10 @@ class RunReport:
             "max_step_trans_m": round(self.max_step["trans_m"], 6),
             "max_step_rot_rad": round(self.max_step["rot_rad"], 6),
             "max_step_hand_rad": round(self.max_step["hand_rad"], 6),
+            # commands the executor published but this monitor did not receive: the ticks inside the received stamp
+            # span without a command, less the executor's own gaps there (its skipped ticks while commanding)
+            "command_gap_ticks": s.gap_ticks,
+            "commands_not_received": not_received(s.gap_ticks, self.node_values.get("executor_node", {})),
             "non_finite_commands": self.bad_commands,
             "invalid_se3_commands": self.invalid_se3,
             "recorded_messages": self.recorded,
@@ -183,6 +195,17 @@ class RunReport:
                          "changes": [list(c) for c in h["changes"]]} for name, h in sorted(self.health.items())}
         nodes = {k: dict(v) for k, v in sorted(self.node_values.items())}
         return {"summary": headline, "run": run, "health": health, "nodes": nodes}
+
+
+def not_received(gap_ticks: int, executor_values: dict[str, str]) -> int | None:
+    """Hand commands the executor published that a subscriber did not receive: its gap ticks (ticks inside its
+    received stamp span without a command) less the executor's `command_gap_ticks` (the same gaps in what it
+    published: skipped ticks, ticks without a command). None before the executor has reported. Only an estimate
+    while the executor's latest report and the commands received are not from the same moment; commands lost
+    after the last one received are not visible in the stamps."""
+    if "executor.ticks" not in executor_values:
+        return None
+    return max(0, int(gap_ticks - (_num(executor_values.get("command_gap_ticks")) or 0)))
 
 
 def _num(v: Any) -> float | None:

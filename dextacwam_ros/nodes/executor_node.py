@@ -34,6 +34,7 @@ from dextacwam_ros.core.executor import ChunkExecutor, ExecStatus, ExecutorParam
 from dextacwam_ros.core.lockstep import ExecutorGate, LockstepLatencyParams, LockstepParams, inputs_until, latency_frames, newest_pose_stamp
 from dextacwam_ros.core.pose_history import PoseHistory
 from dextacwam_ros.core.rtc import SwitchParams
+from dextacwam_ros.core.run_report import command_gap_ticks
 from dextacwam_ros.core.timing import PeriodicSchedule
 from dextacwam_ros.nodes.common import CHUNK_QOS, RECORD_QOS, STATE_QOS, StackNode, stamp_ns
 from dextacwam_ros.nodes.runner import run_node
@@ -60,6 +61,7 @@ class ExecutorNode(StackNode):
                      if self.ls.lockstep else None)
         self.pub_grant = self.lockstep_publisher() if self.ls.lockstep else None
         self.command_ticks = 0  # ticks that published a command
+        self.last_command_ns: int | None = None  # stamp of the last published command
         self.joints_stamp: int | None = None  # the newest joint states' stamp (lock-step: the measured state's frame)
         if self.ls.lockstep:
             self.lockstep_subscription(self._on_grant)
@@ -138,7 +140,7 @@ class ExecutorNode(StackNode):
             inputs = inputs_until([self.joints_stamp] + [newest_pose_stamp(self.poses[h]) for h in self.layout.hands])
             why = self.gate.may_tick(t_next, inputs)
             if why is None:
-                return False
+                return
             if time.monotonic() - since <= self.ls.lockstep_stall_s:
                 return True
             self.gate.announced = self.gate.received  # go on without it: counted, the episode is not exact
@@ -235,6 +237,7 @@ class ExecutorNode(StackNode):
             self.latency.record("tick_jitter_ms", jitter_ms)
             if missed:
                 self.latency.count("missed_ticks", missed)
+
             self._account(cmd, t_tick)
             if self.gate is not None:  # after the accounting: until the grant the clock stays at t_tick
                 self.gate.ticked = True
@@ -244,12 +247,18 @@ class ExecutorNode(StackNode):
         # Nothing is commanded before the first valid chunk: the robot is not driven by the stack
         # until the policy has produced something (afterwards a hold repeats the last command).
         if not cmd.has_command or cmd.status in (ExecStatus.NOT_READY, ExecStatus.HOLDING_NO_CHUNK):
-            return
+            return False
         lay = self.layout
         for h in lay.hands:
             self.pub_pose[h].publish(ma.matrix_to_pose_stamped(cmd.T_ee[h], t_tick, lay.base_frame))
         self.pub_hand.publish(ma.vector_to_joint_state(lay.hand_joint_names, cmd.hand_q, t_tick))
         self.command_ticks += 1  # lock-step: announced in the tick's grant
+        # ticks between this command and the previous one that brought none (skipped or not commanded): every
+        # subscriber sees the same gap in the stamps, so the monitor can tell its own losses from it
+        gap = command_gap_ticks(self.last_command_ns, t_tick, lay.period_ns)
+        if gap:
+            self.latency.count("command_gap_ticks", gap)
+        self.last_command_ns = t_tick
 
     def _account(self, cmd: Any, t_tick: int) -> None:
         with self._lock:

@@ -128,13 +128,24 @@ class MonitorNode(StackNode):
             return self.run.report()
 
     def write_report(self) -> None:
+        rep = self.report()
+        self._check_received(rep["run"].get("commands_not_received"))
         if not self.report_path:
             return
         path = Path(self.report_path)
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(".tmp")
-        tmp.write_text(json.dumps(self.report(), indent=1, sort_keys=False))
+        tmp.write_text(json.dumps(rep, indent=1, sort_keys=False))
         os.replace(tmp, path)
+
+    def _check_received(self, lost: int | None) -> None:
+        """WARN while the command stamps show commands the executor published that this monitor did not receive
+        (it fell behind its queues: RECORD_QOS); counted in the report as run.commands_not_received."""
+        if lost:
+            self.set_health("received", ma.WARN, f"{lost} hand commands the executor published were not received "
+                            "(not recorded either): this monitor fell behind", commands_not_received=lost)
+        else:
+            self.set_health("received", ma.OK, "every hand command the executor published was received")
 
     def on_shutdown(self) -> None:
         with self._writer_lock:
