@@ -360,8 +360,9 @@ def test_guided_sample_equals_the_tau_convention_reference(toy):
     torch.testing.assert_close(ours, A, rtol=0, atol=1e-10)
 
 
-def test_independent_prior_leaves_free_tail_bit_identical():
-    """With a diagonal prior J is diagonal, so rows with W = 0 get no guidance at all: tail unchanged exactly."""
+def _independent_flow():
+    """The exact flow of a Gaussian with independent rows and columns (diagonal prior), a noise draw and a target:
+    (v, noise, Y, sigmas, W)."""
     g = torch.Generator().manual_seed(1)
     k = torch.rand(H_T, A_T, generator=g, dtype=torch.float64) + 0.5
     mu = torch.randn(H_T, A_T, generator=g, dtype=torch.float64)
@@ -372,8 +373,12 @@ def test_independent_prior_leaves_free_tail_bit_identical():
 
     noise = torch.randn(H_T, A_T, generator=g, dtype=torch.float64)
     Y = mu + torch.randn(H_T, A_T, generator=g, dtype=torch.float64)
-    sigmas = torch.linspace(1, 0, 11, dtype=torch.float64)
-    W = soft_mask(H_T, S_T, D_T)
+    return v, noise, Y, torch.linspace(1, 0, 11, dtype=torch.float64), soft_mask(H_T, S_T, D_T)
+
+
+def test_independent_prior_leaves_free_tail_bit_identical():
+    """With a diagonal prior J is diagonal, so rows with W = 0 get no guidance at all: tail unchanged exactly."""
+    v, noise, Y, sigmas, W = _independent_flow()
     free = _euler(v, noise, sigmas)
     guided = guided_sample(v, noise, sigmas, Y, W, beta=10.0)
     assert torch.equal(guided[H_T - S_T:], free[H_T - S_T:])
@@ -418,18 +423,7 @@ def test_inpaint_sample_holds_the_prefix_and_w0_is_the_plain_sample(toy):
 
 def test_inpaint_with_an_independent_prior_leaves_the_free_tail_bit_identical():
     """Rows that do not interact (diagonal prior): replacing the prefix cannot move the W = 0 rows at all."""
-    g = torch.Generator().manual_seed(1)
-    k = torch.rand(H_T, A_T, generator=g, dtype=torch.float64) + 0.5
-    mu = torch.randn(H_T, A_T, generator=g, dtype=torch.float64)
-
-    def v(x: torch.Tensor, sigma: float) -> torch.Tensor:
-        x0 = mu + (1 - sigma) * k / ((1 - sigma) ** 2 * k + sigma**2) * (x - (1 - sigma) * mu)
-        return (x - x0) / sigma
-
-    noise = torch.randn(H_T, A_T, generator=g, dtype=torch.float64)
-    Y = mu + torch.randn(H_T, A_T, generator=g, dtype=torch.float64)
-    sigmas = torch.linspace(1, 0, 11, dtype=torch.float64)
-    W = soft_mask(H_T, S_T, D_T)
+    v, noise, Y, sigmas, W = _independent_flow()
     free, out = _euler(v, noise, sigmas), inpaint_sample(v, noise, sigmas, Y, W)
     assert torch.equal(out[H_T - S_T:], free[H_T - S_T:])
     err, err_free = float((out[:D_T] - Y[:D_T]).abs().max()), float((free[:D_T] - Y[:D_T]).abs().max())

@@ -77,6 +77,20 @@ def _sigma_list(sigmas: torch.Tensor | Sequence[float]) -> list[float]:
     return s
 
 
+def _sampler_args(x_init: torch.Tensor, sigmas: torch.Tensor | Sequence[float], target: torch.Tensor | np.ndarray,
+                  weights: torch.Tensor | np.ndarray | Sequence[float]) -> tuple[list[float], torch.Tensor, torch.Tensor]:
+    """Both samplers' checked arguments: (σ list, target expanded to x_init's shape, weights [..., H, 1 or A])."""
+    if not isinstance(x_init, torch.Tensor) or not x_init.is_floating_point() or x_init.dim() < 2:
+        raise InputError("x_init: expected a float tensor [..., H, A]")
+    s = _sigma_list(sigmas)
+    y = torch.as_tensor(target).to(device=x_init.device, dtype=x_init.dtype)
+    if y.dim() > x_init.dim() or tuple(y.shape[-2:]) != tuple(x_init.shape[-2:]):
+        raise InputError(f"target: shape {list(y.shape)}; expected [{x_init.shape[-2]}, {x_init.shape[-1]}]")
+    if not torch.isfinite(y).all():
+        raise InputError("target: contains non-finite values")
+    return s, y.expand_as(x_init), _weights_like(weights, x_init)
+
+
 def guided_velocity(
     velocity_fn: VelocityFn,
     x: torch.Tensor,
@@ -117,17 +131,8 @@ def guided_sample(
     """
     if torch.is_inference_mode_enabled():
         raise RTCParamError("guided_sample: called under torch.inference_mode; the guidance needs autograd")
-    if not isinstance(x_init, torch.Tensor) or not x_init.is_floating_point() or x_init.dim() < 2:
-        raise InputError("x_init: expected a float tensor [..., H, A]")
-    s = _sigma_list(sigmas)
+    s, y, w_mask = _sampler_args(x_init, sigmas, target, weights)
     guidance_weight(s[0], beta)  # validates beta
-    y = torch.as_tensor(target).to(device=x_init.device, dtype=x_init.dtype)
-    if y.dim() > x_init.dim() or tuple(y.shape[-2:]) != tuple(x_init.shape[-2:]):
-        raise InputError(f"target: shape {list(y.shape)}; expected [{x_init.shape[-2]}, {x_init.shape[-1]}]")
-    if not torch.isfinite(y).all():
-        raise InputError("target: contains non-finite values")
-    y = y.expand_as(x_init)
-    w_mask = _weights_like(weights, x_init)
     x = x_init.detach()
     for i in range(len(s) - 1):
         v, w = guided_velocity(velocity_fn, x, s[i], y, w_mask, beta)
@@ -148,16 +153,7 @@ def inpaint_sample(
     level σ' > 0, x ← W⊙((1 − σ')·Y + σ'·x_init) + (1 − W)⊙x. The last step (σ' = 0) is the model's own: the
     caller mixes the exact leftover in (core.rtc.mix_leftover), in raw action space. Shapes as guided_sample;
     W = 0 everywhere gives exactly the unguided sample."""
-    if not isinstance(x_init, torch.Tensor) or not x_init.is_floating_point() or x_init.dim() < 2:
-        raise InputError("x_init: expected a float tensor [..., H, A]")
-    s = _sigma_list(sigmas)
-    y = torch.as_tensor(target).to(device=x_init.device, dtype=x_init.dtype)
-    if y.dim() > x_init.dim() or tuple(y.shape[-2:]) != tuple(x_init.shape[-2:]):
-        raise InputError(f"target: shape {list(y.shape)}; expected [{x_init.shape[-2]}, {x_init.shape[-1]}]")
-    if not torch.isfinite(y).all():
-        raise InputError("target: contains non-finite values")
-    y = y.expand_as(x_init)
-    w_mask = _weights_like(weights, x_init)
+    s, y, w_mask = _sampler_args(x_init, sigmas, target, weights)
     if (w_mask > 1).any():
         raise InputError("weights: expected values in [0, 1] for inpainting")
     x0 = x_init.detach()
