@@ -249,12 +249,22 @@ def condition_id(cond: dict[str, Any]) -> tuple[str, float]:
 
 
 def merged_conditions(old: dict[str, Any] | None, new: dict[str, Any]) -> list[dict[str, Any]]:
-    """The new report's conditions, plus those of an earlier report of the same recipe and model that this run did not
-    redo (e.g. the timed ones, after `--conditions lockstep`), timed ones first."""
-    conds = list(new["conditions"])
+    """The new report's conditions, plus what an earlier report of the same recipe and model has that this run did not
+    redo: its other conditions (e.g. the timed ones, after `--conditions lockstep`) and, within a condition both ran,
+    its other variants and stack variants (e.g. vision_only's rows, after `--variants full`), the targets judged
+    again over the merged rows. Timed conditions first."""
+    conds = [dict(c) for c in new["conditions"]]
     if old is not None and all(old.get(k) == new[k] for k in ("recipe", "model", "task", "train_seeds")):
-        done = {condition_id(c) for c in conds}
-        conds += [c for c in conditions(old) if condition_id(c) not in done]
+        earlier = {condition_id(c): c for c in conditions(old)}
+        for c in conds:
+            prev = earlier.pop(condition_id(c), None)
+            if prev is None:
+                continue
+            c["variants"] = {**prev.get("variants", {}), **c["variants"]}
+            c["stack_variants"] = {**prev.get("stack_variants", {}), **c.get("stack_variants", {})}
+            c["target"] = check_target(c["variants"])
+            c["target_async"] = check_async(c["variants"], c["stack_variants"])
+        conds += list(earlier.values())
     return sorted(conds, key=lambda c: (condition_id(c)[0] == "lockstep", -condition_id(c)[1]))
 
 

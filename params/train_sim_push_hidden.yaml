@@ -25,7 +25,7 @@ ablation:
     # vision_only: the variant that succeeds at real time, so that the stack setting can make a difference. At real
     # time its obs->chunk (about 0.34 s, 10 ticks) is the synchronous client's pause per chunk; the synchronous client
     # also runs at 0.3 x, where that pause is about 3 ticks of simulated time
-    vision_only_synchronous: {variant: vision_only, flags: [--synchronous], real_time_factor: [1.0, 0.3]}  # the authors' infer-then-play client
+    vision_only_synchronous: {variant: vision_only, flags: [--synchronous], real_time_factor: [1.0, 0.3], lockstep_s: 0.3}  # the authors' infer-then-play client
     # real-time chunking at chunk switches, with Black et al.'s guidance (rtc.method guidance) and with the default
     # soft-mask inpainting (docs/executor.md §14.6)
     vision_only_rtc: {variant: vision_only, flags: [--switch-policy, rtc, -p, "inference_node:rtc.method:=guidance"], real_time_factor: 1.0}

@@ -62,10 +62,11 @@ def test_each_real_time_factor_is_a_condition_with_its_own_cache_key_and_directo
             real_time_factors({"real_time_factor": bad})
 
 
-def episodes_summary(n: int) -> dict:
-    """A closed-loop entry of n episodes from seed 30000, the first a success at frame 60, the others timeouts."""
+def episodes_summary(n: int, successes: int = 1) -> dict:
+    """A closed-loop entry of n episodes from seed 30000, the first `successes` a success at frame 60, the others
+    timeouts."""
     eps = [R.episode_from_counters(i, 30000 + i, {"sim_node": {"frames": 90, "first_command_frame": 3,
-                                                               "task_success_frame": 60 if i == 0 else -1}},
+                                                               "task_success_frame": 60 if i < successes else -1}},
                                    30.0, "timeout", 20.0) for i in range(n)]
     return {"summary": R.summarise(eps)}
 
@@ -140,10 +141,22 @@ def test_a_lockstep_run_keeps_the_earlier_timed_conditions_and_each_kind_has_its
     old = {**head, "conditions": timed + [{**lock, "target": "stale"}]}
     new = {**head, "conditions": [lock]}
     conds = merged_conditions(old, new)
-    assert [c["target"] for c in conds] == ["T1", "T0.3", "L"]  # the new lock-step result replaces the old one
+    assert [c["target"] for c in conds[:2]] == ["T1", "T0.3"]  # the timed conditions kept as they were
+    assert conds[2]["target"].startswith("not measured")  # judged again over the (empty) merged rows
     assert merged_conditions({**old, "train_seeds": "5..6"}, new) == [lock]  # another training: nothing kept
+    # a later run of one variant in the same condition keeps the other variant's rows and judges the targets again
+    vo = {"overrides": {"tactile_mode": "none"}, "status": "trained", **episodes_summary(2, successes=1)}
+    full = {"overrides": {}, "status": "trained", **episodes_summary(2, successes=2)}
+    sync = {"variant": "vision_only", "flags": ["--synchronous"], **episodes_summary(2, successes=2)}
+    first = {**head, "conditions": [{**lock, "variants": {"vision_only": vo}, "stack_variants": {"vo_sync": sync}}]}
+    second = {**head, "conditions": [{**lock, "variants": {"full": full}}]}
+    (both,) = merged_conditions(first, second)
+    assert list(both["variants"]) == ["vision_only", "full"] and list(both["stack_variants"]) == ["vo_sync"]
+    assert both["target"].startswith("met: full 2/2 against vision_only 1/2")
+    assert both["target_async"].startswith("vision_only NOT met")
     rep = {**head, "conditions": conds}
     lock_text, timed_text = section_text(rep, "lockstep"), section_text(rep, "rtf")
     assert lock_text.count("### ") == 1 and "`--lockstep 0.3`" in lock_text and "300 ms" in lock_text
-    assert "| expert (scripted, no model) | not run: no frames |" in lock_text and "LA" in lock_text
+    assert "| expert (scripted, no model) | not run: no frames |" in lock_text
+    assert "asynchronous success >= synchronous): not measured: no variant run synchronously" in lock_text
     assert timed_text.count("### ") == 2 and "T0.3" in timed_text and "lock-step" not in timed_text.lower()
