@@ -140,7 +140,7 @@ class ExecutorNode(StackNode):
             inputs = inputs_until([self.joints_stamp] + [newest_pose_stamp(self.poses[h]) for h in self.layout.hands])
             why = self.gate.may_tick(t_next, inputs)
             if why is None:
-                return
+                return False
             if time.monotonic() - since <= self.ls.lockstep_stall_s:
                 return True
             self.gate.announced = self.gate.received  # go on without it: counted, the episode is not exact
@@ -237,7 +237,6 @@ class ExecutorNode(StackNode):
             self.latency.record("tick_jitter_ms", jitter_ms)
             if missed:
                 self.latency.count("missed_ticks", missed)
-
             self._account(cmd, t_tick)
             if self.gate is not None:  # after the accounting: until the grant the clock stays at t_tick
                 self.gate.ticked = True
@@ -247,7 +246,7 @@ class ExecutorNode(StackNode):
         # Nothing is commanded before the first valid chunk: the robot is not driven by the stack
         # until the policy has produced something (afterwards a hold repeats the last command).
         if not cmd.has_command or cmd.status in (ExecStatus.NOT_READY, ExecStatus.HOLDING_NO_CHUNK):
-            return False
+            return
         lay = self.layout
         for h in lay.hands:
             self.pub_pose[h].publish(ma.matrix_to_pose_stamped(cmd.T_ee[h], t_tick, lay.base_frame))
