@@ -53,12 +53,13 @@ def test_gpu_bridge_killed_then_restarted_holds_then_resumes_without_restarting_
         # chunks already on their way to the robot side at the kill may still land for a moment (a loaded
         # machine); once none has come for longer than a chunk lasts (54 steps, 1.8 s), the executor holds
         chunk_s = lay.chunk_len * lay.period_ns / 1e9
+        # what it held was a chunk played out (or, on a machine too slow for the chunks' age limit, one it never had),
+        # waited for too: the node's latency snapshot with the new count may come after its /diagnostics ERROR
         probe.wait_for(lambda: time.monotonic() - max(probe.chunks, default=t_kill) > chunk_s + 0.7
-                       and any(d.level == ma.ERROR for d in probe.diag_since(t_kill, "executor_node/executor")),
+                       and any(d.level == ma.ERROR for d in probe.diag_since(t_kill, "executor_node/executor"))
+                       and (probe.counter("executor_node", "executor.exhausted") > exhausted0
+                            or probe.counter("executor_node", "rejected.TOO_OLD") > 0),
                        120, "executor plays out its chunk and holds with an ERROR")
-        # what it held was a chunk played out (or, on a machine too slow for the chunks' age limit, one it never had)
-        assert (probe.counter("executor_node", "executor.exhausted") > exhausted0
-                or probe.counter("executor_node", "rejected.TOO_OLD") > 0), probe.latency.get("executor_node")
         t_hold = time.monotonic()
         time.sleep(2.0)
         with probe.lock:
