@@ -223,8 +223,7 @@ def main(argv: list[str] | None = None) -> int:
         j = np.concatenate([r["jumps"] for r in runs])
         tr = np.concatenate([r["track"] for r in runs])
         st = np.concatenate([r["steps"] for r in runs])
-        summary[pol] = {"p99_pos": _q(j, 0, 99), "mean_track_pos": float(tr[:, 0].mean()), "p99_step": _q(st, 0, 99),
-                        "max_step": _q(st, 0, 100)}
+        summary[pol] = {"p99_pos": _q(j, 0, 99), "mean_track_pos": float(tr[:, 0].mean()), "max_step": _q(st, 0, 100)}
         rows.append(f"| {pol} | {len(j)} | {_q(j, 0, 100):.4f} / {_q(j, 0, 99):.4f} | {_q(st, 0, 100):.4f} / "
                     f"{_q(st, 0, 99):.4f} | {_q(j, 1, 100):.4f} / "
                     f"{_q(j, 1, 99):.4f} | {_q(j, 2, 100):.4f} / {_q(j, 2, 99):.4f} | {np.mean(tr[:, 0]):.4f} / "

@@ -517,7 +517,7 @@ def test_rtc_predict_guides_the_prefix_with_one_dit_pass(micro, monkeypatch):
     assert np.isfinite(out.prefix_err_rms)
     with pytest.raises(InputError, match=r"weights: non-zero weight on rows 20"):
         rtc_predict(pred, obs, y[:20], W, beta=1.0)
-    with pytest.raises(RTCParamError, match=r"method: 'vjp'; expected 'inpaint' or 'guidance'"):
+    with pytest.raises(RTCParamError, match=r"method: 'vjp'; expected one of \['inpaint', 'guidance'\]"):
         rtc_predict(pred, obs, y, W, beta=1.0, method="vjp")
     with pytest.raises(InputError, match=rf"prev_prefix_norm: shape \[27, 5\]; expected \[k <= {H}, {A}\]"):
         rtc_predict(pred, obs, y[:, :5], W, beta=1.0)

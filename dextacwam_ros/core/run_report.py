@@ -66,10 +66,15 @@ HEADLINE = (
 )
 
 
+def ticks_between(prev_ns: int | None, t_ns: int, period_ns: int) -> int:
+    """Whole ticks from prev_ns to t_ns (0 for none before, or a clock that went back)."""
+    return 0 if prev_ns is None else max(0, round((t_ns - prev_ns) / period_ns))
+
+
 def command_gap_ticks(prev_ns: int | None, t_ns: int, period_ns: int) -> int:
     """Ticks strictly between two command stamps (0 for consecutive ticks, the first command or a clock that went
     back): the executor counts them for what it published, the monitor for what it received."""
-    return 0 if prev_ns is None else max(0, round((t_ns - prev_ns) / period_ns) - 1)
+    return max(0, ticks_between(prev_ns, t_ns, period_ns) - 1)
 
 
 @dataclass
@@ -83,7 +88,7 @@ class _Stream:
     gap_ticks: int = 0  # ticks between consecutive received commands that brought none (skipped or not received)
 
     def ticks_since_last(self, t_ns: int, period_ns: int) -> int:
-        return 0 if self.last_ns is None else max(0, round((t_ns - self.last_ns) / period_ns))
+        return ticks_between(self.last_ns, t_ns, period_ns)
 
     def note(self, t_ns: int, value: Any, period_ns: int) -> None:
         self.gap_ticks += command_gap_ticks(self.last_ns, t_ns, period_ns)

@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from dextacwam_ros.core.errors import InputError
-from dextacwam_ros.core.rtc import RTCParamError
+from dextacwam_ros.core.rtc import RTC_METHODS, RTCParamError
 from dextacwam_ros.model.observation import Observation
 from dextacwam_ros.model.predictor import ChunkPredictor, ChunkResult
 
@@ -226,7 +226,7 @@ def rtc_predict(
     elif method == "guidance":
         x = guided_sample(velocity, x, predictor.sigmas, target.to(x.device), w_host, beta, trace=ws)
     else:
-        raise RTCParamError(f"method: {method!r}; expected 'inpaint' or 'guidance'")
+        raise RTCParamError(f"method: {method!r}; expected one of {list(RTC_METHODS)}")
     predictor._sync()
     t2 = time.perf_counter()
     actions = x[0].detach().float().cpu().numpy().astype(np.float32)
