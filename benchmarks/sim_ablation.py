@@ -103,6 +103,14 @@ def sv_lockstep(sv: dict[str, Any], cl: dict[str, Any]) -> list[float]:
     return own
 
 
+def settle_s(cl: dict[str, Any]) -> float:
+    """The success rule of a condition: sim_node's task_settle_s, the recipe's closed_loop `settle_s` or the node's
+    default (the goal held this long with the cube at rest; 0: the first frame at the goal)."""
+    from dextacwam_ros.sim.config import SimParams
+
+    return float(cl.get("settle_s", SimParams().task_settle_s))
+
+
 def loop_dir(name: str, factor: float, lockstep_s: float = 0.0) -> str:
     if lockstep_s:
         return f"{name}@lockstep{lockstep_s:g}"
@@ -124,7 +132,8 @@ def closed_loop(name: str, checkpoint: Path | None, cl: dict[str, Any], run_dir:
 
     factor, lockstep_s = float(cl.get("real_time_factor", 1.0)), float(cl.get("lockstep_s", 0.0))
     out = run_dir / "closed_loop" / loop_dir(name, factor, lockstep_s)
-    key = {"checkpoint_sha256": checkpoint_digest(checkpoint) if checkpoint else "expert", "closed_loop": cl}
+    key = {"checkpoint_sha256": checkpoint_digest(checkpoint) if checkpoint else "expert", "closed_loop": cl,
+           "settle_s": settle_s(cl)}
     if flags:
         key["flags"] = list(flags)
     key_path, report_path = out / "ablation_key.json", out / "report.json"
@@ -132,7 +141,7 @@ def closed_loop(name: str, checkpoint: Path | None, cl: dict[str, Any], run_dir:
         log.info("%s: closed-loop report reused from %s", name, report_path)
     else:
         args = ["--task", str(cl["task"]), "--episodes", str(cl["episodes"]), "--seed", str(cl["seed"]),
-                "--max-s", str(cl.get("max_s", 10.0)), "--out", str(out)]
+                "--max-s", str(cl.get("max_s", 10.0)), "--out", str(out), "-p", f"sim_node:task_settle_s:={settle_s(cl):g}"]
         args += ["--checkpoint", str(checkpoint)] if checkpoint else ["--expert"]
         if factor != 1.0:  # a slower world on simulated time: a faster machine
             args += ["--sim-time", "-p", f"sim_node:real_time_factor:={factor:g}"]
@@ -222,7 +231,7 @@ def run(recipe_path: Path, run_dir: Path, variants: list[str] | None = None, sta
             factor, c = 0.0, at_lockstep(cl, value)
             cond = {"lockstep_s": value, "expert": {"status": "not run", "reason": "no lock-step run of the scripted "
                                                     "expert (it grants no frames)"}}
-        cond.update(variants={}, stack_variants={})
+        cond.update(variants={}, stack_variants={}, settle_s=settle_s(c))
         for name, entry in trained.items():
             cond["variants"][name] = dict(entry)
             if entry["status"] == "trained":
@@ -258,8 +267,8 @@ def merged_conditions(old: dict[str, Any] | None, new: dict[str, Any]) -> list[d
         earlier = {condition_id(c): c for c in conditions(old)}
         for c in conds:
             prev = earlier.pop(condition_id(c), None)
-            if prev is None:
-                continue
+            if prev is None or prev.get("settle_s", 0.0) != c.get("settle_s", 0.0):
+                continue  # rows judged by another success rule are not this condition's
             c["variants"] = {**prev.get("variants", {}), **c["variants"]}
             c["stack_variants"] = {**prev.get("stack_variants", {}), **c.get("stack_variants", {})}
             c["target"] = check_target(c["variants"])
@@ -296,8 +305,12 @@ def condition_text(cond: dict[str, Any]) -> list[str]:
         head = "### Real time (real_time_factor 1)"
     else:
         head = f"### Simulated time at {value:g} x real time (`--sim-time -p sim_node:real_time_factor:={value:g}`)"
-    ex = cond["expert"]
-    lines = [head, "", R.TABLE_HEAD, R.table_row("expert (scripted, no model)", ex["summary"]) if "summary" in ex
+    ex, settle = cond["expert"], float(cond.get("settle_s", 0.0))
+    rule = (f"Success: the cube at the goal, on the table and upright, held {settle:g} s at rest (sim_node "
+            f"`task_settle_s` {settle:g})." if settle else
+            "Success: the first frame with the cube at the goal, on the table and upright (sim_node `task_settle_s` 0: "
+            "a push that passes through the 2 cm goal window counts, wherever the cube comes to rest).")
+    lines = [head, "", rule, "", R.TABLE_HEAD, R.table_row("expert (scripted, no model)", ex["summary"]) if "summary" in ex
              else f"| expert (scripted, no model) | {ex['status']}: {ex.get('reason', '')} | | | | | | | | | | |"]
     for name, e in cond["variants"].items():
         ov = json.dumps(e["overrides"]) if e["overrides"] else "none"

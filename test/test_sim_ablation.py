@@ -160,3 +160,27 @@ def test_a_lockstep_run_keeps_the_earlier_timed_conditions_and_each_kind_has_its
     assert "| expert (scripted, no model) | not run: no frames |" in lock_text
     assert "asynchronous success >= synchronous): not measured: no variant run synchronously" in lock_text
     assert timed_text.count("### ") == 2 and "T0.3" in timed_text and "lock-step" not in timed_text.lower()
+
+
+def test_rows_judged_by_another_success_rule_are_not_merged_and_each_table_names_its_rule() -> None:
+    from benchmarks.sim_ablation import merged_conditions, section_text, settle_s
+    from dextacwam_ros.sim.config import SimParams
+
+    assert settle_s({}) == SimParams().task_settle_s > 0 and settle_s({"settle_s": 0}) == 0.0
+    head = {"recipe": "r.yaml", "model": "tiny_head", "task": "push_hidden", "train_seeds": "1..2", "machine": "x86_64",
+            "closed_loop": {"task": "push_hidden", "episodes": 2, "seed": 30000, "max_s": 12.0}}
+    vo = {"overrides": {"tactile_mode": "none"}, "status": "trained", **episodes_summary(2, successes=2)}
+    full = {"overrides": {}, "status": "trained", **episodes_summary(2, successes=1)}
+    lock = {"lockstep_s": 0.3, "expert": {"status": "not run", "reason": "no frames"}, "stack_variants": {}}
+    # an earlier report without the rule (first frame at the goal) and a timed condition it alone has
+    timed = {"real_time_factor": 1.0, "expert": episodes_summary(2), "variants": {"vision_only": vo}, "stack_variants": {},
+             "target": "T1"}
+    old = {**head, "conditions": [timed, {**lock, "variants": {"vision_only": vo}, "target": "old"}]}
+    new = {**head, "conditions": [{**lock, "variants": {"full": full}, "settle_s": 0.5, "target": "new"}]}
+    conds = merged_conditions(old, new)
+    (lock_now,) = [c for c in conds if "lockstep_s" in c]
+    assert list(lock_now["variants"]) == ["full"]  # the first-frame vision_only rows are not this rule's
+    assert [c.get("target") for c in conds if "real_time_factor" in c] == ["T1"]  # kept, under its own rule
+    rep = {**head, "conditions": conds}
+    assert "held 0.5 s at rest" in section_text(rep, "lockstep")
+    assert "a push that passes through the 2 cm goal window counts" in section_text(rep, "rtf")

@@ -50,6 +50,7 @@ def test_an_expert_push_through_the_stack_succeeds_and_is_reported(tmp_path: Pat
     assert rc == 0
     s = report["summary"]
     assert s["episodes"] == 1 and s["successes"] == 1 and s["success_rate"] == 1.0
+    assert report["meta"]["task_settle_s"] == 0.5  # sim_node's default rule: the goal held 0.5 s at rest
     lo, hi = s["success_ci95"]
     assert lo == pytest.approx(R.wilson(1, 1)[0]) and hi == pytest.approx(1.0)
     assert 0 < ep["time_to_success_s"] <= 8 and math.isfinite(ep["time_to_success_s"])
@@ -162,7 +163,8 @@ def test_an_episode_whose_stack_did_not_come_up_is_run_again_and_counted(tmp_pat
     from dextacwam_ros.sim import evaluate as E
 
     calls: list[int] = []
-    script = {30: ["ingestion", "success"], 31: ["ingestion", "ingestion", "ingestion"], 32: ["crash"]}
+    script = {30: ["ingestion", "success"], 31: ["ingestion", "ingestion", "ingestion"], 32: ["crash"],
+              33: ["stalled", "success"]}
 
     def fake(a, camera, index, seed, ep_dir):
         k = sum(1 for s in calls if s == seed)
@@ -170,19 +172,36 @@ def test_an_episode_whose_stack_did_not_come_up_is_run_again_and_counted(tmp_pat
         (ep_dir / "logs").mkdir(exist_ok=True)
         kind = script[seed][k]
         status, note = {"ingestion": ("error", f"{R.INGESTION_FAILED}: tactile_node published no left stack"),
-                        "success": ("timeout", ""), "crash": ("error", "executor_node exited with -11")}[kind]
+                        "success": ("timeout", ""), "crash": ("error", "executor_node exited with -11"),
+                        "stalled": ("error", f"{R.LOCKSTEP_STALLED}: sim_node went on without a node's grants")}[kind]
         frames = {"sim_node": {"frames": 60, "first_command_frame": 3, "task_success_frame": 30 if kind == "success" else -1}}
         return R.episode_from_counters(index, seed, frames, 30.0, status, 1.0, note), []
 
     monkeypatch.setattr(E, "run_episode", fake)
     out = tmp_path / "retry"
-    E.main(["--checkpoint", "none", "--episodes", "3", "--seed", "30", "--out", str(out), "--camera", "head",
+    E.main(["--checkpoint", "none", "--episodes", "4", "--seed", "30", "--out", str(out), "--camera", "head",
             "--ingest-retries", "2"])
     report = json.loads((out / "report.json").read_text())
     eps = {e["seed"]: e for e in report["episodes"]}
-    assert calls == [30, 30, 31, 31, 31, 32]
+    assert calls == [30, 30, 31, 31, 31, 32, 33, 33]
     assert eps[30]["status"] == "success" and eps[30]["restarts"] == 1 and "restart 1: ingestion" in eps[30]["note"]
     assert eps[31]["status"] == "error" and eps[31]["restarts"] == 2  # retries spent: the error stands
     assert eps[32]["status"] == "error" and eps[32]["restarts"] == 0 and eps[32]["note"].startswith("executor_node")
-    assert report["summary"]["stack_restarts"] == 3 and report["summary"]["successes"] == 1
+    assert eps[33]["status"] == "success" and eps[33]["restarts"] == 1 and "lock-step stalled" in eps[33]["note"]
+    assert report["summary"]["stack_restarts"] == 4 and report["summary"]["successes"] == 2
     assert (out / "episodes" / "ep_00030" / "logs_restart1").is_dir()
+
+
+def test_only_a_lockstep_stall_after_the_first_command_ends_an_episode() -> None:
+    w = R.StallWatch()
+    assert w.after_start(-1, 1) == 0 and w.after_start(-1, 2) == 0  # waiting for subscribers at the start
+    assert w.after_start(40, 2) == 0 and w.after_start(70, 2) == 0
+    assert w.after_start(100, 3) == 1 and w.after_start(130, 5) == 3
+
+
+def test_the_report_names_the_success_rule_of_the_run(tmp_path: Path) -> None:
+    from dextacwam_ros.sim.evaluate import parse_args, stack_overrides, task_settle_s
+
+    for extra, want in (([], 0.5), (["-p", "sim_node:task_settle_s:=0"], 0.0), (["-p", "sim_node:task_settle_s:=1.5"], 1.5)):
+        a = parse_args(["--expert", "--task", "push", "--out", str(tmp_path), *extra])
+        assert task_settle_s(a, stack_overrides(a, tmp_path / "r.json")) == want

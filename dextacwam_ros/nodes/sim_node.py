@@ -30,7 +30,7 @@ from dextacwam_ros.core.lockstep import Barrier, LockstepParams
 from dextacwam_ros.nodes.common import COMMAND_QOS, FINGER_QOS, SENSOR_QOS, STATE_QOS, StackNode
 from dextacwam_ros.nodes.runner import run_node
 from dextacwam_ros.sim.config import SIM_TASKS, SimParams
-from dextacwam_ros.sim.tasks import make_task
+from dextacwam_ros.sim.tasks import SettledSuccess, make_task
 from dextacwam_ros.sim.world import WARNINGS, SimRobot
 
 # Lock-step: how long /clock stays at the origin after every participant subscribed, before the first frame.
@@ -74,9 +74,11 @@ class SimNode(StackNode):
         self.set_health("physics", ma.OK, f"episode seed {self.sim.seed}")
         self.task = make_task(p.task, tuple(lay.hands)) if p.task in SIM_TASKS else None
         self.task_start = self.sim.cube_pose()
+        self.judge = SettledSuccess(self.task, p.task_settle_s) if self.task is not None else None
         self.task_success = False
         # episode events for an evaluator, as frame numbers (-1: not yet): the first command taken, the first frame judged
-        # a success; a frame's header stamp is stamp_origin_ns + frame * frame period (dextacwam-sim-eval)
+        # a success (the goal held with the cube at rest for task_settle_s: SettledSuccess); a frame's header stamp
+        # is stamp_origin_ns + frame * frame period (dextacwam-sim-eval)
         self.first_command_frame = -1
         self.task_success_frame = -1
         self.task_goal_error_m = float("nan")  # the cube centre's distance to the goal in the table plane, last judged
@@ -164,7 +166,9 @@ class SimNode(StackNode):
         """Before the first frame: the published topics nobody subscribes to yet, and the lockstep topic's
         missing grant publishers (discovery), so that the first frames reach the participants."""
         assert self.barrier is not None
-        pubs = [*self.pub_cam.values(), *self.pub_tac.values(), self.pub_joints, *self.pub_ee.values()]
+        # the fingertip images have a subscriber only where a tactile node runs (none for a vision-only model)
+        tac = [*self.pub_tac.values()] if "tactile_node" in self.barrier.granted else []
+        pubs = [*self.pub_cam.values(), *tac, self.pub_joints, *self.pub_ee.values()]
         out = [pub.topic_name for pub in pubs if pub.get_subscription_count() < 1]
         n = len(self.barrier.granted)
         if self.pub_clock is not None and self.pub_clock.get_subscription_count() < n:
@@ -230,6 +234,8 @@ class SimNode(StackNode):
                     why = WARNINGS[-1] if WARNINGS else "non-finite state"
                     self.set_health("physics", ma.WARN, f"blow-up, episode reset ({resets + 1} so far): {why}", sticky=True)
                     self.task_start = self.sim.cube_pose()
+                    if self.task is not None:
+                        self.judge = SettledSuccess(self.task, self.p.task_settle_s)
                 if self.task is not None and self.frames % 10 == 0:
                     self._report_task()
             obs = self.sim.observe()  # reads the state only; commands meanwhile change targets, not the state
@@ -248,7 +254,8 @@ class SimNode(StackNode):
 
     def _report_task(self) -> None:
         cube = self.sim.cube_pose()
-        self.task_success = self.task.success(self.task_start, cube, self.sim.cube_touched)
+        self.task_success = self.judge.update(self.frames * self.sim.frame_ns / 1e9, self.task_start, cube,
+                                              self.sim.cube_touched)
         self.task_goal_error_m = float(np.linalg.norm(cube[:2, 3] - self.task.goal(self.task_start)[:2]))
         if self.task_success and self.task_success_frame < 0:
             self.task_success_frame = self.frames + 1  # the state after this step is published as the next frame

@@ -39,10 +39,15 @@ class SimParams:
                       "push_hidden also hides the cube from the cameras and draws its start along a line; handover "
                       "starts it on the left hand's side",
                       choices=("", *SIM_TASKS))
+    task_settle_s: float = param(0.5, "the task succeeds once its goal has held this long with the cube at rest "
+                                 "(sim/tasks.py SettledSuccess; 0: at the first frame that meets the goal, a push "
+                                 "passing through it included)")
 
     def check(self) -> None:
         if not (0.0 < self.real_time_factor <= 100.0):
             raise ParamError(f"real_time_factor must be in (0, 100], got {self.real_time_factor}")
+        if not (0.0 <= self.task_settle_s <= 5.0):
+            raise ParamError(f"task_settle_s must be in [0, 5] s, got {self.task_settle_s}")
         if not (1e-4 <= self.physics_dt_s <= 0.01):
             raise ParamError(f"physics_dt_s must be in [1e-4, 0.01], got {self.physics_dt_s}")
         if self.camera_height < 8 or self.camera_width < 8:

@@ -58,6 +58,8 @@ def _int(v: Any) -> int | None:
 
 
 INGESTION_FAILED = "ingestion"  # the EpisodeError prefix of a stack whose ingestion never published (a restart)
+LOCKSTEP_STALLED = "lock-step stalled"  # ... of a lock-step episode that went on without a node (a restart)
+RESTARTABLE = (INGESTION_FAILED, LOCKSTEP_STALLED)
 
 
 def ingestion_missing(nodes: Mapping[str, Mapping[str, Any]], started: Collection[str], hands: Sequence[str]) -> list[str]:
@@ -74,6 +76,24 @@ def ingestion_missing(nodes: Mapping[str, Mapping[str, Any]], started: Collectio
         out += [f"tactile_node published no {h} stack" + ("" if tac else " (no latency report from it)")
                 for h in hands if (_int(tac.get(f"{h}.published")) or 0) <= 0]
     return out
+
+
+class StallWatch:
+    """Lock-step stalls of a running episode: sim_node's `lockstep_stalls` counts each time it went on without a
+    node's grants after lockstep_stall_s (a node that stopped granting: seen once, a Fast DDS writer thread spinning
+    in the tactile node). A stall before the first command only delays the start; one after it means the episode is
+    no longer the exact lock-step one, and a fresh stack runs it again (LOCKSTEP_STALLED)."""
+
+    def __init__(self) -> None:
+        self.at_first_command: int | None = None
+
+    def after_start(self, first_command_frame: int, stalls: int) -> int:
+        """The stalls since the first command (0 before it)."""
+        if first_command_frame < 0:
+            return 0
+        if self.at_first_command is None:
+            self.at_first_command = stalls
+        return max(0, stalls - self.at_first_command)
 
 
 def counter(nodes: Mapping[str, Mapping[str, Any]], node: str, key: str, default: int = 0) -> int:

@@ -254,6 +254,19 @@ class EvalProbe:
         self.rclpy.try_shutdown(context=self.ctx)
 
 
+def task_settle_s(a: argparse.Namespace, overrides: dict[str, list[str]]) -> float:
+    """sim_node's task_settle_s in this run (its success rule): the params file with the overrides, or its default."""
+    from dextacwam_ros import bringup
+    from dextacwam_ros.sim.config import SimParams
+
+    data = bringup.merge_overrides(a.params, "sim_node", overrides.get("sim_node", []))
+    for section in ("sim_node", "/**"):
+        v = ((data.get(section) or {}).get("ros__parameters") or {}).get("task_settle_s")
+        if v is not None:
+            return float(v)
+    return SimParams().task_settle_s
+
+
 # ---- one episode ------------------------------------------------------------------------------------------------
 def stack_overrides(a: argparse.Namespace, report: Path) -> dict[str, list[str]]:
     """The bring-up's per-node overrides for this run (dextacwam_ros.bringup.node_overrides), plus -p."""
@@ -332,10 +345,15 @@ def run_episode(a: argparse.Namespace, camera: str, index: int, seed: int, ep_di
         max_frames = int(round(a.max_s * lay.rate_hz))
         # a guard only: the limit is in simulated time (which in lock-step runs as fast as the stack computes)
         wall_limit = a.start_timeout + (40.0 if a.lockstep else 4.0) * a.max_s + 60.0
+        stalls = R.StallWatch()
         while True:
             if (why := dead()):
                 status, note = "error", why
                 break
+            if a.lockstep and (n := stalls.after_start(probe.sim_value("first_command_frame"),
+                                                       probe.sim_value("lockstep_stalls", 0))):
+                raise EpisodeError(f"{R.LOCKSTEP_STALLED}: sim_node went on without a node's grants ({n} times "
+                                   "after the first command; sim_node.log names the node)")
             if probe.sim_value("task_success_frame") >= 0:
                 status = "success"
                 break
@@ -438,10 +456,11 @@ def evaluate(a: argparse.Namespace) -> dict[str, Any]:
             ep_dir.mkdir(parents=True, exist_ok=True)
             ep, frames = run_episode(a, camera, i, seed, ep_dir)
             failed: list[str] = []
-            while ep.status == "error" and ep.note.startswith(R.INGESTION_FAILED) and len(failed) < a.ingest_retries:
+            while ep.status == "error" and ep.note.startswith(R.RESTARTABLE) and len(failed) < a.ingest_retries:
                 failed.append(ep.note)
                 (ep_dir / "logs").rename(ep_dir / f"logs_restart{len(failed)}")  # the failed stack's logs stay
-                print(f"[sim-eval] {variant} episode {i + 1}/{len(seeds)} seed {seed}: the stack did not come up "
+                print(f"[sim-eval] {variant} episode {i + 1}/{len(seeds)} seed {seed}: "
+                      f"{'lock-step stalled' if ep.note.startswith(R.LOCKSTEP_STALLED) else 'the stack did not come up'} "
                       f"({ep.note[:200]}); a fresh stack for the same seed", flush=True)
                 ep, frames = run_episode(a, camera, i, seed, ep_dir)
             if failed:
@@ -483,6 +502,7 @@ def finish(a: argparse.Namespace, out: Path, variant: str, seeds: list[int], epi
         "meta": {"variant": variant, "task": a.task, "policy": policy, "checkpoint": None if a.expert else (a.checkpoint or SHIPPED),
                  "mode": variant, "episodes": len(seeds), "episodes_run": len(episodes), "complete": not partial,
                  "seed": a.seed, "seeds": seeds, "max_s": a.max_s,
+                 "task_settle_s": task_settle_s(a, stack_overrides(a, out / "stack_report.json")),
                  "start_timeout_s": a.start_timeout, "params": str(a.params), "overrides": list(a.param),
                  "domain_id": domain, "wall_s": round(time.monotonic() - t0, 1),
                  "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}",
@@ -557,7 +577,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--ingest-timeout", type=float, default=30.0,
                     help="wall seconds after the sim starts publishing for the camera and tactile nodes to publish")
     ap.add_argument("--ingest-retries", type=int, default=1,
-                    help="fresh stacks for an episode whose ingestion published nothing (counted as restarts)")
+                    help="fresh stacks for an episode whose ingestion published nothing, or whose lock-step stalled "
+                    "(counted as restarts)")
     ap.add_argument("--params", type=Path, default=params_dir() / "stack.yaml", help="ROS 2 params file for every node")
     ap.add_argument("--camera", default="", help="camera for the contact sheet (default: the layout's first)")
     ap.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: the environment's, else one per process)")

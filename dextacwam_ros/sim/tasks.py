@@ -109,6 +109,45 @@ class HandoverTask:
 Task = PushTask | HandoverTask
 
 
+# The cube counts as at rest below this speed between two judgements (a push moves it at 5 cm/s or more)
+REST_SPEED_MPS = 0.01
+
+
+class SettledSuccess:
+    """A task's success in a running episode: its goal met with the cube at rest, held for settle_s.
+
+    The goal window is 2 cm wide and a push moves the cube through it: judged at the first frame inside, a push
+    that does not stop there (one blind to where the cube is, pushing on past every goal) would count as a success
+    that the episode's end does not show. Here a judgement counts when the task's goal is met and the cube moved
+    at most rest_speed_mps since the previous judgement; success once such judgements have followed each other for
+    settle_s. settle_s 0: the first judgement that meets the goal, at rest or not."""
+
+    def __init__(self, task: Task, settle_s: float, rest_speed_mps: float = REST_SPEED_MPS) -> None:
+        if settle_s < 0 or rest_speed_mps <= 0:
+            raise ValueError(f"settle_s must be >= 0 and rest_speed_mps > 0, got {settle_s}, {rest_speed_mps}")
+        self.task, self.settle_s, self.rest_speed_mps = task, settle_s, rest_speed_mps
+        self._prev: tuple[float, np.ndarray] | None = None
+        self._since_s: float | None = None
+
+    def update(self, t_s: float, cube_start: np.ndarray, cube_now: np.ndarray, touched: Collection[str] = ()) -> bool:
+        """Judge the cube at t_s (s, increasing): whether the success holds now (goal met, settled)."""
+        met = self.task.success(cube_start, cube_now, touched)
+        if met and self.settle_s > 0:
+            prev, self._prev = self._prev, (t_s, cube_now[:3, 3].copy())
+            if prev is None or t_s <= prev[0]:
+                met = False
+            else:
+                met = float(np.linalg.norm(cube_now[:3, 3] - prev[1])) / (t_s - prev[0]) <= self.rest_speed_mps
+        else:
+            self._prev = (t_s, cube_now[:3, 3].copy())
+        if not met:
+            self._since_s = None
+            return False
+        if self._since_s is None:
+            self._since_s = t_s
+        return t_s - self._since_s >= self.settle_s - 1e-9
+
+
 def make_task(task_name: str, hands: tuple[str, ...]) -> Task:
     """The success rule of a sim task (config.SIM_TASKS) for a layout's hands."""
     if task_name in ("push", "push_hidden"):
