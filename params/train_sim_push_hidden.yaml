@@ -29,8 +29,8 @@ ablation:
     # real-time chunking at chunk switches, with Black et al.'s guidance (rtc.method guidance) and with the default
     # soft-mask inpainting (docs/executor.md §14.6)
     vision_only_rtc: {variant: vision_only, flags: [--switch-policy, rtc, -p, "inference_node:rtc.method:=guidance"], real_time_factor: 1.0}
-    vision_only_rtc_inpaint: {variant: vision_only, flags: [--switch-policy, rtc], real_time_factor: 1.0, lockstep_s: 0.3}
-    vision_only_naive: {variant: vision_only, flags: [--switch-policy, naive], real_time_factor: 1.0, lockstep_s: 0.3}  # switch at once, no blend
+    vision_only_rtc_inpaint: {variant: vision_only, flags: [--switch-policy, rtc], real_time_factor: 1.0}
+    vision_only_naive: {variant: vision_only, flags: [--switch-policy, naive], real_time_factor: 1.0}  # switch at once, no blend
     # the next inference only when the deadline needs it (no regular replan every 0.9 s): each chunk plays about
     # 54 - margin - latency steps, as much of it as the synchronous client plays, without its pauses
     vision_only_deadline: {variant: vision_only, flags: [-p, "inference_node:scheduler.max_replan_period_s:=0.0"], real_time_factor: 1.0}
