@@ -185,8 +185,12 @@ def observe(path: Path, domain: int) -> int:
 
 
 # ---- the soak ------------------------------------------------------------------------------------------------
-def sample(procs: dict[int, Any], root: Any, extra: list[Any]) -> list[tuple[str, int, float, float]]:
-    """(name, pid, RSS MiB, CPU % of one core since the last sample) of root, its descendants and `extra`."""
+def sample(procs: dict[int, Any], root: Any, extra: list[Any]) -> list[tuple[str, int, float, float, float]]:
+    """(name, pid, RSS MiB, shared MiB, CPU % of one core since the last sample) of root, its descendants and `extra`.
+
+    Shared is the part of RSS backed by files and shared memory (Linux: RssFile + RssShmem), among them the
+    Fast DDS shared-memory segments the process maps, its own and those of the writers it reads; RSS less
+    shared is its private (anonymous) memory."""
     import psutil
 
     rows = []
@@ -197,7 +201,9 @@ def sample(procs: dict[int, Any], root: Any, extra: list[Any]) -> list[tuple[str
     for p in tree:
         p = procs.setdefault(p.pid, p)  # the same object each time: cpu_percent is since its previous call
         try:
-            rows.append((proc_name(p.cmdline()), p.pid, p.memory_info().rss / 2**20, p.cpu_percent(None)))
+            mem = p.memory_info()
+            rows.append((proc_name(p.cmdline()), p.pid, mem.rss / 2**20, getattr(mem, "shared", 0) / 2**20,
+                         p.cpu_percent(None)))
         except (psutil.NoSuchProcess, psutil.AccessDenied, psutil.ZombieProcess):
             continue
     return rows
@@ -221,13 +227,13 @@ def soak(a: argparse.Namespace) -> tuple[Path, float, int]:
     try:
         with path.open("w", newline="") as fh:
             w = csv.writer(fh)
-            w.writerow(["wall_s", "process", "pid", "rss_mib", "cpu_pct"])
+            w.writerow(["wall_s", "process", "pid", "rss_mib", "shared_mib", "cpu_pct"])
             while bring.poll() is None and time.monotonic() < deadline:
                 now = time.time()
                 rows = sample(procs, root, [observer])
                 if t_replay is None and any(r[0] == "bag_replay" for r in rows):
                     t_replay = now
-                w.writerows([(f"{now:.3f}", n, pid, f"{rss:.2f}", f"{cpu:.1f}") for n, pid, rss, cpu in rows])
+                w.writerows([(f"{now:.3f}", n, pid, f"{rss:.2f}", f"{sh:.2f}", f"{cpu:.1f}") for n, pid, rss, sh, cpu in rows])
                 time.sleep(max(0.0, 1.0 - (time.time() - now)))
     finally:
         for p in (bring, obs):
@@ -338,14 +344,17 @@ def analyse(a: argparse.Namespace, samples: Path, t0: float) -> dict[str, Any]:
 
     lay = load_layout()
     rep = json.loads((a.out / "report.json").read_text())
-    by: dict[str, tuple[list[float], list[float], list[float]]] = {}
+    by: dict[str, tuple[list[float], ...]] = {}
     with samples.open() as fh:
         for row in csv.DictReader(fh):
             if float(row["wall_s"]) - t0 <= a.duration:  # the replay, not the stop
-                for col, key in zip(by.setdefault(row["process"], ([], [], [])), ("wall_s", "rss_mib", "cpu_pct"), strict=True):
-                    col.append(float(row[key]) - (t0 if key == "wall_s" else 0.0))
-    procs = {n: {**rss_growth(t, rss, a.warmup), "cpu_pct": median_in(t, cpu, a.warmup, float("inf")), "t": t, "rss": rss}
-             for n, (t, rss, cpu) in sorted(by.items())}
+                keys = ("wall_s", "rss_mib", "shared_mib", "cpu_pct")
+                for col, key in zip(by.setdefault(row["process"], ([], [], [], [])), keys, strict=True):
+                    col.append(float(row.get(key) or 0.0) - (t0 if key == "wall_s" else 0.0))
+    procs = {n: {**rss_growth(t, rss, a.warmup), "cpu_pct": median_in(t, cpu, a.warmup, float("inf")), "t": t, "rss": rss,
+                 "private": rss_growth(t, np.subtract(rss, shared), a.warmup),
+                 "shared": rss_growth(t, shared, a.warmup)}
+             for n, (t, rss, shared, cpu) in sorted(by.items())}
     obs: dict[str, list[dict]] = {}
     for line in (a.out / "observer.jsonl").read_text().splitlines():
         d = json.loads(line)
@@ -394,10 +403,13 @@ def render(a: argparse.Namespace, r: dict, alone: dict[str, list[float]], figs: 
              f"{' (unclean stop: see its log)' if rc else ''}. Load average at the end: {os.getloadavg()[0]:.2f}.", "",
              f"RSS per process, medians of the {r['rss_window']:.0f} s after warm-up and of the last {r['rss_window']:.0f} s "
              f"(pass: growth <= {RSS_LIMIT_PCT:g} %):", "",
-             "| process | RSS after warm-up (MiB) | RSS at end (MiB) | growth | pass | CPU % of one core (median) |",
-             "|---|---:|---:|---:|---|---:|"]
+             "| process | RSS after warm-up (MiB) | RSS at end (MiB) | growth | pass | private: after warm-up → end (MiB) "
+             "| shared (files, DDS segments): after warm-up → end (MiB) | CPU % of one core (median) |",
+             "|---|---:|---:|---:|---|---:|---:|---:|"]
     lines += [f"| {n} | {p['warm_mib']:.1f} | {p['end_mib']:.1f} | {p['growth_pct']:+.2f} % | "
-              f"{'pass' if p['growth_pct'] <= RSS_LIMIT_PCT else '**FAIL**'} | {p['cpu_pct']:.1f} |" for n, p in r["procs"].items()]
+              f"{'pass' if p['growth_pct'] <= RSS_LIMIT_PCT else '**FAIL**'} | "
+              f"{p['private']['warm_mib']:.1f} → {p['private']['end_mib']:.1f} | "
+              f"{p['shared']['warm_mib']:.1f} → {p['shared']['end_mib']:.1f} | {p['cpu_pct']:.1f} |" for n, p in r["procs"].items()]
     lines += ["", "Counters, the output bag against the monitor's report and the executor:", "",
               "| what | in the bag | counted | consistent |", "|---|---:|---:|---|"]
     lines += [f"| {what} | {b} | {rp} | {'yes' if ok else '**no**'} |" for what, b, rp, ok in r["bag"]]
