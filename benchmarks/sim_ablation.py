@@ -305,11 +305,8 @@ def condition_text(cond: dict[str, Any]) -> list[str]:
         head = "### Real time (real_time_factor 1)"
     else:
         head = f"### Simulated time at {value:g} x real time (`--sim-time -p sim_node:real_time_factor:={value:g}`)"
-    ex, settle = cond["expert"], float(cond.get("settle_s", 0.0))
-    rule = (f"Success: the cube at the goal, on the table and upright, held {settle:g} s at rest (sim_node "
-            f"`task_settle_s` {settle:g})." if settle else
-            "Success: the first frame with the cube at the goal, on the table and upright (sim_node `task_settle_s` 0: "
-            "a push that passes through the 2 cm goal window counts, wherever the cube comes to rest).")
+    ex = cond["expert"]
+    rule = f"Success: the cube at the goal, on the table and upright, {R.success_rule(float(cond.get('settle_s', 0.0)))}."
     lines = [head, "", rule, "", R.TABLE_HEAD, R.table_row("expert (scripted, no model)", ex["summary"]) if "summary" in ex
              else f"| expert (scripted, no model) | {ex['status']}: {ex.get('reason', '')} | | | | | | | | | | |"]
     for name, e in cond["variants"].items():

@@ -63,9 +63,7 @@ def section(run_dir: Path) -> str:
              R.TABLE_HEAD]
     for n, r in reports.items():
         lines.append(R.table_row(n, r["summary"]))
-    settle = float(any_meta.get("task_settle_s", 0.0))
-    held = (f"held {settle:g} s with the cube at rest (sim_node `task_settle_s`; it judges every 10 frames)" if settle else
-            "at any judged frame (sim_node checks every 10 frames; `task_settle_s` 0: a push through the goal counts)")
+    held = R.success_rule(float(any_meta.get("task_settle_s", 0.0)))
     lines += ["", f"Success: the cube's centre within 2 cm of the goal (8 cm forward), on the table and upright, {held}. "
               "Time to success: simulated seconds from the first command "
               "the sim took to the first success frame. Drops: the nodes' counters of refused or lost messages "

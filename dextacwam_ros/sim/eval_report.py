@@ -312,6 +312,15 @@ def _fmt(v: Any, digits: int = 3) -> str:
     return fmt_value(v, digits)
 
 
+def success_rule(settle_s: float) -> str:
+    """How sim_node judged success with task_settle_s (the tables' wording, one place): after "the cube at the goal,
+    on the table and upright, "."""
+    if settle_s:
+        return f"held {settle_s:g} s at rest (sim_node `task_settle_s` {settle_s:g}; it judges every 10 frames)"
+    return ("at the first judged frame (sim_node judges every 10 frames; `task_settle_s` 0: a push that passes through "
+            "the 2 cm goal window counts, wherever the cube comes to rest)")
+
+
 def table_row(name: str, s: Mapping[str, Any]) -> str:
     """One markdown row of a variant's summary (the columns of TABLE_HEAD)."""
     lo, hi = s["success_ci95"]
