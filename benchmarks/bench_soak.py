@@ -121,19 +121,44 @@ def newest(node: str, *candidates: dict | None) -> dict:
     return max(have, key=lambda c: c[key], default={})
 
 
+def published_until(snaps: list[dict], stamps_ns: list[int]) -> tuple[int, int | None]:
+    """The executor's count over the window the output bag covers: (hand commands in the bag stamped at or before
+    the executor's newest latency snapshot that is not after the bag's last hand command, that snapshot's published
+    commands: ticks after its first chunk), or (len(stamps_ns), None) without such a snapshot. snaps: the observer's
+    executor snapshots (wall_ns: the snapshot's stamp). The monitor stops before the executor does (and may fall
+    behind), so the executor's final count also holds commands published after the bag's last one, in no gap of
+    its stamps: those are outside what the bag can be checked against."""
+    if not stamps_ns:
+        return 0, None
+    last = max(stamps_ns)
+    before = [s for s in snaps if s["wall_ns"] <= last and "executor.ticks" in s]
+    if not before:
+        return len(stamps_ns), None
+    s = max(before, key=lambda x: x["wall_ns"])
+    return (sum(1 for t in stamps_ns if t <= s["wall_ns"]),
+            int(s["executor.ticks"] - s["executor.ticks_before_first_chunk"]))
+
+
 def counter_checks(bag: dict[str, int], run: dict, topics: dict[str, str], published: int | None,
-                   tol: int) -> list[tuple[str, Any, Any, bool]]:
+                   tol: int, windowed: tuple[int, int | None] | None = None) -> list[tuple[str, Any, Any, bool]]:
     """(what, in the output bag, counted, consistent). topics: hand, chunk and ee:<hand> topic names; published: the
-    executor's commands (its ticks after the first chunk, from a latency snapshot: equal within tol)."""
-    cmd = run["commands"]
+    executor's commands at the end (its ticks after the first chunk, from its newest latency snapshot), shown for
+    reference; windowed: published_until's (bag commands, executor's count) over the bag's window, equal within tol
+    once the commands the monitor did not receive are added (without it, the whole run's counts are compared)."""
+    cmd, lost = run["commands"], run.get("commands_not_received") or 0
+    in_bag, at_snap = windowed if windowed is not None else (bag.get(topics["hand"], 0), published)
     rows = [("hand commands, monitor's count", bag.get(topics["hand"], 0), cmd, 0),
             ("chunks, monitor's count", bag.get(topics["chunk"], 0), run["chunks_received"], 0),
             ("all recorded messages, monitor's count", sum(bag.values()), run["recorded_messages"], 0),
             *((f"EE targets {k[3:]}, monitor's hand commands", bag.get(v, 0), cmd, 0) for k, v in topics.items() if k.startswith("ee:")),
-            (f"hand commands, executor's count (ticks after its first chunk; +-{tol})", bag.get(topics["hand"], 0), published, tol),
-            (f"hand commands + those the monitor did not receive (run.commands_not_received), executor's count (+-{tol})",
-             bag.get(topics["hand"], 0) + (run.get("commands_not_received") or 0), published, tol)]
-    return [(what, b, c, c is not None and abs(b - c) <= t) for what, b, c, t in rows]
+            (f"hand commands up to the executor's last snapshot within the bag + those the monitor did not receive "
+             f"(run.commands_not_received), executor's count at that snapshot (ticks after its first chunk; +-{tol})",
+             in_bag + lost, at_snap, tol)]
+    out = [(what, b, c, c is not None and abs(b - c) <= t) for what, b, c, t in rows]
+    if windowed is not None:  # the whole run, for reference: the executor goes on after the monitor has stopped
+        out.append(("hand commands in the bag, executor's count at its end (reference: different windows)",
+                    bag.get(topics["hand"], 0), published, None))  # consistent: None, not a check
+    return out
 
 
 # ---- the observer process ------------------------------------------------------------------------------------
@@ -370,11 +395,13 @@ def analyse(a: argparse.Namespace, samples: Path, t0: float) -> dict[str, Any]:
               **{f"ee:{h}": lay.topic("ee_target", hand=h) for h in lay.hands}}
     with open_bag(a.out / "bag") as b:
         bag = dict(Counter(m.topic for m in b.messages()))
+        stamps = [(h := m.decode().header.stamp).sec * 1_000_000_000 + h.nanosec for m in b.messages([topics["hand"]])] \
+            if topics["hand"] in bag else []
     published = int(ex["executor.ticks"] - ex["executor.ticks_before_first_chunk"]) if "executor.ticks" in ex else None
     window = shipped("executor_node", StackNodeParams).latency_window
     p99s, covered = window_p99s(snaps, a.warmup, window)
     return {"report": rep, "final": final, "procs": procs, "rss_window": max(p["window_s"] for p in procs.values()),
-            "chunks": (ct, cv), "bag": counter_checks(bag, rep["run"], topics, published, int(lay.rate_hz)),
+            "chunks": (ct, cv), "bag": counter_checks(bag, rep["run"], topics, published, int(lay.rate_hz), published_until(snaps, stamps)),
             "chunks_after_warmup": int(inf.get("obs_to_chunk_ms.count", 0) - inf_after[0]["obs_to_chunk_ms.count"]) if inf_after else 0,
             "idle_after": idle_after(snaps, a.warmup, ex), "p99s": p99s, "covered": covered, "window": window,
             "observer_p50": median_in(ct, cv, a.warmup, float("inf")), "trend": trend(ct, cv, a.warmup),
@@ -412,7 +439,7 @@ def render(a: argparse.Namespace, r: dict, alone: dict[str, list[float]], figs: 
               f"{p['shared']['warm_mib']:.1f} → {p['shared']['end_mib']:.1f} | {p['cpu_pct']:.1f} |" for n, p in r["procs"].items()]
     lines += ["", "Counters, the output bag against the monitor's report and the executor:", "",
               "| what | in the bag | counted | consistent |", "|---|---:|---:|---|"]
-    lines += [f"| {what} | {b} | {rp} | {'yes' if ok else '**no**'} |" for what, b, rp, ok in r["bag"]]
+    lines += [f"| {what} | {b} | {rp} | {'' if ok is None else 'yes' if ok else '**no**'} |" for what, b, rp, ok in r["bag"]]
     ex = f["executor_node"]
     rows = [("idle ticks after warm-up (executor counters: the last less the first snapshot after warm-up)", idle, "0", idle == 0),
             ("idle ticks after the 3rd chunk / before it / holds after the inputs stopped, whole run",

@@ -70,15 +70,43 @@ def test_counter_checks_find_a_missing_command():
     topics = {"hand": "/h", "chunk": "/c", "ee:left": "/l", "ee:right": "/r"}
     run = {"commands": 100, "chunks_received": 10, "recorded_messages": 330, "commands_not_received": 0}
     ok = counter_checks({"/h": 100, "/c": 10, "/l": 100, "/r": 100, "/lat": 20}, run, topics, published=110, tol=30)
-    assert [r[3] for r in ok] == [True] * 7
+    assert [r[3] for r in ok] == [True] * 6
     bad = counter_checks({"/h": 99, "/c": 10, "/l": 100, "/r": 100, "/lat": 20}, run, topics, published=140, tol=30)
     # one lost command; 41 more published than recorded, and the monitor saw no gap for them
-    assert [r[3] for r in bad] == [False, True, False, True, True, False, False]
+    assert [r[3] for r in bad] == [False, True, False, True, True, False]
     assert not counter_checks({"/h": 100, "/c": 10, "/l": 100, "/r": 100, "/lat": 20}, run, topics, None, 30)[-1][3]
     # a monitor that fell behind: 40 commands missing from the bag, all of them seen as gaps in the stamps
     behind = counter_checks({"/h": 100, "/c": 10, "/l": 100, "/r": 100, "/lat": 20},
                             {**run, "commands_not_received": 40}, topics, published=140, tol=30)
-    assert [r[3] for r in behind] == [True, True, True, True, True, False, True]
+    assert [r[3] for r in behind] == [True] * 6
+
+
+def _ex(t_s: float, ticks: int, before: int = 10) -> dict:
+    return {"kind": "executor_node", "wall_ns": int(t_s * 1e9), "executor.ticks": float(ticks),
+            "executor.ticks_before_first_chunk": float(before)}
+
+
+def test_counter_checks_compare_the_executor_within_the_bags_window():
+    """The monitor stops 10 s before the executor: the executor's final count holds 300 commands the bag cannot
+    have, in no gap of its stamps. Counted up to the executor's last snapshot inside the bag, the two agree."""
+    from benchmarks.bench_soak import published_until
+
+    stamps = [int(1e9 * (1 + k / 30)) for k in range(600)]  # commands at 30 Hz from t = 1 s to 21 s
+    snaps = [_ex(t, 10 + int(30 * (t - 1))) for t in np.arange(0.5, 31, 0.5)]  # the executor runs on until 31 s
+    in_bag, at_snap = published_until(snaps, stamps)
+    assert (in_bag, at_snap) == (586, 585)  # the snapshot at 20.5 s (595 ticks, 10 before the chunk); k = 0..585
+    topics = {"hand": "/h", "chunk": "/c"}
+    run = {"commands": 600, "chunks_received": 20, "recorded_messages": 620, "commands_not_received": 0}
+    bag = {"/h": 600, "/c": 20}
+    rows = counter_checks(bag, run, topics, published=snaps[-1]["executor.ticks"] - 10, tol=30,
+                          windowed=(in_bag, at_snap))
+    assert rows[-2][3] is True and rows[-1][3] is None  # the windowed check passes; the whole-run row is no check
+    assert not counter_checks(bag, run, topics, published=snaps[-1]["executor.ticks"] - 10, tol=30)[-1][3]
+    # 50 commands missing in the window and not seen as gaps: the windowed check fails
+    lossy = [t for k, t in enumerate(stamps) if not 100 <= k < 150]
+    assert not counter_checks({"/h": 550, "/c": 20}, {**run, "commands": 550}, topics, None, 30,
+                              published_until(snaps, lossy))[-2][3]
+    assert published_until([], stamps) == (600, None) and published_until(snaps, []) == (0, None)
 
 
 def test_newest_takes_the_snapshot_with_the_larger_count():
