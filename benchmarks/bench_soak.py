@@ -210,12 +210,26 @@ def observe(path: Path, domain: int) -> int:
 
 
 # ---- the soak ------------------------------------------------------------------------------------------------
-def sample(procs: dict[int, Any], root: Any, extra: list[Any]) -> list[tuple[str, int, float, float, float]]:
-    """(name, pid, RSS MiB, shared MiB, CPU % of one core since the last sample) of root, its descendants and `extra`.
+def shmem_mib(pid: int) -> float:
+    """RssShmem of a process (Linux /proc/PID/status), MiB: its resident pages of shared memory, which for a stack
+    process are the Fast DDS segments it maps (params/fastdds.xml); 0 where the field is missing."""
+    try:
+        with open(f"/proc/{pid}/status") as fh:
+            for line in fh:
+                if line.startswith("RssShmem:"):
+                    return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return 0.0
 
-    Shared is the part of RSS backed by files and shared memory (Linux: RssFile + RssShmem), among them the
-    Fast DDS shared-memory segments the process maps, its own and those of the writers it reads; RSS less
-    shared is its private (anonymous) memory."""
+
+def sample(procs: dict[int, Any], root: Any, extra: list[Any]) -> list[tuple[str, int, float, float, float, float]]:
+    """(name, pid, RSS MiB, shared MiB, shared memory MiB, CPU % of one core since the last sample) of root, its
+    descendants and `extra`.
+
+    Shared is the part of RSS backed by files and shared memory (Linux: RssFile + RssShmem); shared memory
+    (RssShmem) is the part of it in the Fast DDS shared-memory segments the process maps, its own and those of the
+    writers it reads, and the rest are mapped files (libraries). RSS less shared is its private (anonymous) memory."""
     import psutil
 
     rows = []
@@ -228,7 +242,7 @@ def sample(procs: dict[int, Any], root: Any, extra: list[Any]) -> list[tuple[str
         try:
             mem = p.memory_info()
             rows.append((proc_name(p.cmdline()), p.pid, mem.rss / 2**20, getattr(mem, "shared", 0) / 2**20,
-                         p.cpu_percent(None)))
+                         shmem_mib(p.pid), p.cpu_percent(None)))
         except (psutil.NoSuchProcess, psutil.AccessDenied, psutil.ZombieProcess):
             continue
     return rows
@@ -252,13 +266,14 @@ def soak(a: argparse.Namespace) -> tuple[Path, float, int]:
     try:
         with path.open("w", newline="") as fh:
             w = csv.writer(fh)
-            w.writerow(["wall_s", "process", "pid", "rss_mib", "shared_mib", "cpu_pct"])
+            w.writerow(["wall_s", "process", "pid", "rss_mib", "shared_mib", "shmem_mib", "cpu_pct"])
             while bring.poll() is None and time.monotonic() < deadline:
                 now = time.time()
                 rows = sample(procs, root, [observer])
                 if t_replay is None and any(r[0] == "bag_replay" for r in rows):
                     t_replay = now
-                w.writerows([(f"{now:.3f}", n, pid, f"{rss:.2f}", f"{sh:.2f}", f"{cpu:.1f}") for n, pid, rss, sh, cpu in rows])
+                w.writerows([(f"{now:.3f}", n, pid, f"{rss:.2f}", f"{sh:.2f}", f"{shm:.2f}", f"{cpu:.1f}")
+                             for n, pid, rss, sh, shm, cpu in rows])
                 time.sleep(max(0.0, 1.0 - (time.time() - now)))
     finally:
         for p in (bring, obs):
@@ -373,13 +388,13 @@ def analyse(a: argparse.Namespace, samples: Path, t0: float) -> dict[str, Any]:
     with samples.open() as fh:
         for row in csv.DictReader(fh):
             if float(row["wall_s"]) - t0 <= a.duration:  # the replay, not the stop
-                keys = ("wall_s", "rss_mib", "shared_mib", "cpu_pct")
-                for col, key in zip(by.setdefault(row["process"], ([], [], [], [])), keys, strict=True):
+                keys = ("wall_s", "rss_mib", "shared_mib", "shmem_mib", "cpu_pct")
+                for col, key in zip(by.setdefault(row["process"], ([], [], [], [], [])), keys, strict=True):
                     col.append(float(row.get(key) or 0.0) - (t0 if key == "wall_s" else 0.0))
     procs = {n: {**rss_growth(t, rss, a.warmup), "cpu_pct": median_in(t, cpu, a.warmup, float("inf")), "t": t, "rss": rss,
                  "private": rss_growth(t, np.subtract(rss, shared), a.warmup),
-                 "shared": rss_growth(t, shared, a.warmup)}
-             for n, (t, rss, shared, cpu) in sorted(by.items())}
+                 "shared": rss_growth(t, shared, a.warmup), "shmem": rss_growth(t, shmem, a.warmup)}
+             for n, (t, rss, shared, shmem, cpu) in sorted(by.items())}
     obs: dict[str, list[dict]] = {}
     for line in (a.out / "observer.jsonl").read_text().splitlines():
         d = json.loads(line)
@@ -431,12 +446,14 @@ def render(a: argparse.Namespace, r: dict, alone: dict[str, list[float]], figs: 
              f"RSS per process, medians of the {r['rss_window']:.0f} s after warm-up and of the last {r['rss_window']:.0f} s "
              f"(pass: growth <= {RSS_LIMIT_PCT:g} %):", "",
              "| process | RSS after warm-up (MiB) | RSS at end (MiB) | growth | pass | private: after warm-up → end (MiB) "
-             "| shared (files, DDS segments): after warm-up → end (MiB) | CPU % of one core (median) |",
-             "|---|---:|---:|---:|---|---:|---:|---:|"]
+             "| shared (files, DDS segments): after warm-up → end (MiB) | of which DDS segments (RssShmem) (MiB) "
+             "| CPU % of one core (median) |",
+             "|---|---:|---:|---:|---|---:|---:|---:|---:|"]
     lines += [f"| {n} | {p['warm_mib']:.1f} | {p['end_mib']:.1f} | {p['growth_pct']:+.2f} % | "
               f"{'pass' if p['growth_pct'] <= RSS_LIMIT_PCT else '**FAIL**'} | "
               f"{p['private']['warm_mib']:.1f} → {p['private']['end_mib']:.1f} | "
-              f"{p['shared']['warm_mib']:.1f} → {p['shared']['end_mib']:.1f} | {p['cpu_pct']:.1f} |" for n, p in r["procs"].items()]
+              f"{p['shared']['warm_mib']:.1f} → {p['shared']['end_mib']:.1f} | "
+              f"{p['shmem']['warm_mib']:.1f} → {p['shmem']['end_mib']:.1f} | {p['cpu_pct']:.1f} |" for n, p in r["procs"].items()]
     lines += ["", "Counters, the output bag against the monitor's report and the executor:", "",
               "| what | in the bag | counted | consistent |", "|---|---:|---:|---|"]
     lines += [f"| {what} | {b} | {rp} | {'' if ok is None else 'yes' if ok else '**no**'} |" for what, b, rp, ok in r["bag"]]

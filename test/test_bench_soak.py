@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -123,3 +124,28 @@ def test_a_soak_whose_executor_commanded_nothing_is_invalid():
     assert invalid_run({"run": {"commands": 0, "chunks_received": 424}}) == "the executor published no hand command"
     assert invalid_run({"run": {}}) is not None
     assert invalid_run({"run": {"commands": 17868}}) is None
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").is_file() or not Path("/dev/shm").is_dir(), reason="Linux /proc and /dev/shm")
+def test_shmem_mib_counts_touched_pages_of_a_shared_segment(tmp_path):
+    """A mapped /dev/shm file shows in RssShmem only once its pages are touched, as a Fast DDS segment does."""
+    import mmap
+    import os
+    import uuid
+
+    from benchmarks.bench_soak import shmem_mib
+
+    path = Path("/dev/shm") / f"dextacwam_test_{uuid.uuid4().hex}"
+    size = 8 * 2**20
+    try:
+        with path.open("wb+") as fh:
+            fh.truncate(size)
+            m = mmap.mmap(fh.fileno(), size)
+            before = shmem_mib(os.getpid())
+            m[: size // 2] = b"\x01" * (size // 2)  # 4 MiB of the 8 touched
+            after = shmem_mib(os.getpid())
+            m.close()
+    finally:
+        path.unlink(missing_ok=True)
+    assert 3.5 <= after - before <= 4.5
+    assert shmem_mib(2**31 - 1) == 0.0  # no such process
