@@ -33,7 +33,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from benchmarks.report import write_section
 from dextacwam_ros.layout import load_layout, params_dir
@@ -293,10 +292,10 @@ def soak(a: argparse.Namespace) -> tuple[Path, float, int]:
 # ---- the same model work alone -------------------------------------------------------------------------------
 def shipped(node: str, cls: type, prefix: str = "") -> Any:
     """The node's config as params/stack.yaml ships it (its section over `/**`)."""
+    from dextacwam_ros.bringup import node_params
     from dextacwam_ros.core.params import build, fields_of
 
-    doc = yaml.safe_load((params_dir() / "stack.yaml").read_text())
-    vals = {**(doc.get("/**") or {}).get("ros__parameters", {}), **(doc.get(node) or {}).get("ros__parameters", {})}
+    vals = node_params(params_dir() / "stack.yaml", node)
     names = {n for n, _, _ in fields_of(cls, prefix)}
     return build(cls, {k: v for k, v in vals.items() if k in names}, prefix)
 

@@ -177,6 +177,13 @@ def merge_overrides(params_file: Path, node: str, kvs: list[str]) -> dict:
     return data
 
 
+def node_params(params_file: Path, node: str, kvs: list[str] | None = None) -> dict:
+    """The parameter values a node gets from the params file and its `name:=value` overrides: its own section
+    over the `/**` section (as rcl applies them to a node named `node`), flat {name: value}."""
+    data = merge_overrides(params_file, node, kvs or [])
+    return {**((data.get("/**") or {}).get("ros__parameters") or {}), **data[node]["ros__parameters"]}
+
+
 def replay_topics(bag: Path, params_file: Path, overrides: dict[str, list[str]]) -> list[str]:
     """The bag's topics that the stack subscribes to (the configured cameras, fingertips, joint
     states, EE poses). Replaying the others (unused cameras, wrenches, recorded commands) only costs
@@ -184,8 +191,7 @@ def replay_topics(bag: Path, params_file: Path, overrides: dict[str, list[str]])
     from dextacwam_ros.bagio import open_bag
     from dextacwam_ros.layout import load_layout
 
-    cam = merge_overrides(params_file, "camera_node", overrides.get("camera_node", []))
-    cameras = cam["camera_node"]["ros__parameters"].get("cameras")
+    cameras = node_params(params_file, "camera_node", overrides.get("camera_node", [])).get("cameras")
     wanted = load_layout().robot_input_topics(tuple(cameras) if cameras else None)
     with open_bag(bag) as b:
         present = set(b.topics())
@@ -225,8 +231,7 @@ def vision_only(params_file: Path, overrides: dict[str, list[str]]) -> bool:
     from dextacwam_ros.core.params import build, fields_of
     from dextacwam_ros.policy.loading import ModelSource, model_config_of
 
-    data = merge_overrides(params_file, "inference_node", overrides.get("inference_node", []))
-    values = {**((data.get("/**") or {}).get("ros__parameters") or {}), **data["inference_node"]["ros__parameters"]}
+    values = node_params(params_file, "inference_node", overrides.get("inference_node", []))
     names = {name for name, _, _ in fields_of(ModelSource)}
     try:
         return not model_config_of(build(ModelSource, {k: v for k, v in values.items() if k in names})).has_tactile

@@ -200,3 +200,13 @@ def test_nodes_declare_exactly_their_node_configs_parameters_at_runtime() -> Non
                 node.destroy_node()
     finally:
         rclpy.try_shutdown()
+
+
+def test_node_params_take_the_nodes_section_over_the_common_one(tmp_path):
+    from dextacwam_ros.bringup import node_params
+
+    f = tmp_path / "p.yaml"
+    f.write_text("/**:\n  ros__parameters: {a: 1, b: 2}\nsim_node:\n  ros__parameters: {b: 3}\n")
+    assert node_params(f, "sim_node") == {"a": 1, "b": 3}
+    assert node_params(f, "sim_node", ["a:=5"]) == {"a": 5, "b": 3}  # an override wins over both sections
+    assert node_params(f, "executor_node") == {"a": 1, "b": 2}  # a node without its own section: the common one

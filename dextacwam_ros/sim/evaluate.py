@@ -259,12 +259,8 @@ def task_settle_s(a: argparse.Namespace, overrides: dict[str, list[str]]) -> flo
     from dextacwam_ros import bringup
     from dextacwam_ros.sim.config import SimParams
 
-    data = bringup.merge_overrides(a.params, "sim_node", overrides.get("sim_node", []))
-    for section in ("sim_node", "/**"):
-        v = ((data.get(section) or {}).get("ros__parameters") or {}).get("task_settle_s")
-        if v is not None:
-            return float(v)
-    return SimParams().task_settle_s
+    v = bringup.node_params(a.params, "sim_node", overrides.get("sim_node", [])).get("task_settle_s")
+    return SimParams().task_settle_s if v is None else float(v)
 
 
 # ---- one episode ------------------------------------------------------------------------------------------------
