@@ -1,6 +1,7 @@
 # Touch in the closed loop on push_hidden (docs/sim.md): the shipped model's recipe (params/train_tiny_head.yaml:
-# budget, seeds, stages) on the MuJoCo expert's push_hidden episodes, once per variant, then each variant and the
-# scripted expert closed loop against sim_node on the same seeds.
+# budget, seeds, stages; here with per-step action stats and 1.5 x the stage-3 steps) on the MuJoCo expert's
+# push_hidden episodes, once per variant, then each variant and the scripted expert closed loop against sim_node on
+# the same seeds.
 #   python -m benchmarks.sim_ablation --recipe params/train_sim_push_hidden.yaml --run-dir runs/sim_push_hidden --doc
 model: tiny_head
 seed: 3
@@ -8,11 +9,20 @@ threads: 2
 # Training episodes: the sim expert (dextacwam-sim-record), seeds seed0 .. seed0+count-1, each until the expert is
 # done (about 5.6 s) or duration_s; the closed-loop seeds (30000+) are disjoint.
 episodes: {source: sim, task: push_hidden, count: 32, duration_s: 10.0, seed0: 1001}
-dataset: {cameras: [head], val_fraction: 0.125, anchor_stride: 18}
+# per-step action stats (docs/architecture.md, 22): with one q01/q99 per dimension pooled over the 54 steps both
+# variants started every chunk 5-8 cm off the anchor on held-out windows (step-0 position error 77 mm with touch,
+# 47 mm without, against 1.6 mm for holding still), and in the closed loop that offset was added again at every
+# chunk, driving the pushing hand out of the workspace
+dataset: {cameras: [head], val_fraction: 0.125, anchor_stride: 18, action_norm: per_step}
 stage0: {steps: 600, batch_size: 8, lr: 1.0e-3, weight_decay: 1.0e-4, grad_clip: 1.0}
 stage1: {steps: 150, batch_size: 2, lr: 3.0e-4, weight_decay: 1.0e-4, grad_clip: null}
 stage2: {steps: 400, batch_size: 4, lr: 3.0e-4, weight_decay: 1.0e-5, grad_clip: 1.0}
-stage3: {steps: 800, batch_size: 4, lr: 3.0e-4, weight_decay: 1.0e-5, grad_clip: 1.0}
+# stage 3 at 1.5 x the shipped recipe's 800 steps (as params/train_tiny_head_per_step.yaml): at 800 both variants
+# were still underfit (action loss 0.26 on the training windows against 0.28 held out, still falling about 8 % per
+# 80 steps)
+# and the normalised action targets clipped to the deployed clip (inference action_clip 1.5): unclipped, rare fingertip
+# force spikes (up to 2700 in per-step units) held 99 % of the targets' squared sum (train.stages.clip_targets)
+stage3: {steps: 1200, batch_size: 4, lr: 3.0e-4, weight_decay: 1.0e-5, grad_clip: 1.0, target_clip: 1.5}
 ablation:
   variants:
     full: {}                          # cameras and touch

@@ -214,3 +214,17 @@ def test_sim_episodes_train_through_the_recipe_and_failed_ones_stay_out(tmp_path
     assert {"stage0", "stage1", "stage2", "stage3"} <= set(report["steps"]), report["steps"]
     model, stats, info = load_checkpoint(tmp_path / "model.safetensors")
     assert info.n_tensors > 0 and model.cfg.has_tactile and stats is not None
+
+
+def test_stage3_target_clip_bounds_only_the_action_targets() -> None:
+    from dextacwam_ros.train.recipe import _stage
+
+    batch = {"actions": torch.tensor([[[-2700.0, 0.3, 1.4, 9.0]]]), "state_token": torch.tensor([[50.0]])}
+    out = st.clip_targets(batch, 1.5)
+    assert torch.equal(out["actions"], torch.tensor([[[-1.5, 0.3, 1.4, 1.5]]]))
+    assert out["state_token"] is batch["state_token"] and batch["actions"][0, 0, 0] == -2700.0  # the cache is untouched
+    assert st.clip_targets(batch, None) is batch
+    assert _stage({"steps": 1, "batch_size": 1, "lr": 1e-3, "weight_decay": 0.0, "target_clip": 1.5}, "stage3").target_clip == 1.5
+    for where, clip in (("stage2", 1.5), ("stage3", 0.0), ("stage3", -1.0)):
+        with pytest.raises(TrainConfigError, match="target_clip"):
+            _stage({"steps": 1, "batch_size": 1, "lr": 1e-3, "weight_decay": 0.0, "target_clip": clip}, where)

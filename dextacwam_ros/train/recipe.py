@@ -54,13 +54,19 @@ class StageCfg:
     grad_clip: float | None = 1.0
     warmup_steps: int = 1000
     warmup_fraction: float = 0.1
+    # stage 3 only: clip the normalised action targets to +-this (None: off); see stages.clip_targets
+    target_clip: float | None = None
 
 
 def _stage(d: dict[str, Any], where: str) -> StageCfg:
     try:
-        return StageCfg(**d)
+        sc = StageCfg(**d)
     except TypeError as exc:
         raise TrainConfigError(f"{where}: {exc}") from None
+    if sc.target_clip is not None and (where != "stage3" or not sc.target_clip > 0):
+        raise TrainConfigError(f"{where}: target_clip {sc.target_clip!r}: only stage3 has action targets to clip, "
+                               "and the clip must be > 0 (or null for none)")
+    return sc
 
 
 def _make_bag(args: tuple[str, str, float, int, tuple[int, int] | None]) -> str:
@@ -275,11 +281,12 @@ def run_recipe(recipe_path: Path, run_dir: Path, out: Path | None, workers: int 
                                       stats=stats, progress_bar=False))
     # Stage 3: DiT + the (still freshly initialised) action expert, action loss only.
     b3 = s["stage3"].batch_size
+    c3 = s["stage3"].target_clip
     timed("stage3", lambda: run_stage(_spec(3, s["stage3"], ["world_model", "action_expert"], st.stage3_loss, seed),
-                                      model, st.batches(lambda g: tr.batch(g, b3, "clean_deploy"), seed + 3), run_dir,
-                                      stats=stats, progress_bar=False))
+                                      model, st.batches(lambda g: st.clip_targets(tr.batch(g, b3, "clean_deploy"), c3),
+                                                        seed + 3), run_dir, stats=stats, progress_bar=False))
     model.eval()
-    report["val_losses"] = held_out_losses(model, caches["val"], seed)
+    report["val_losses"] = held_out_losses(model, caches["val"], seed, target_clip=c3)
     report["this_invocation_wall_s"] = round(time.perf_counter() - t_all, 1)
     report["total_wall_s"] = round(sum(v.get("wall_s", 0.0) for v in report["steps"].values()), 1)  # every step, once
     report["peak_rss_mib"] = round(peak_rss_mib(), 1)
@@ -296,14 +303,16 @@ def run_recipe(recipe_path: Path, run_dir: Path, out: Path | None, workers: int 
 
 
 @torch.no_grad()
-def held_out_losses(model: Any, val: st.LatentWindows, seed: int, batches: int = 8, size: int = 4) -> dict[str, float]:
-    """Mean stage-2 and stage-3 losses on validation windows, with noise drawn from a fixed generator."""
+def held_out_losses(model: Any, val: st.LatentWindows, seed: int, batches: int = 8, size: int = 4,
+                    target_clip: float | None = None) -> dict[str, float]:
+    """Mean stage-2 and stage-3 losses on validation windows, with noise drawn from a fixed generator; the stage-3
+    loss on targets clipped as in training (target_clip)."""
     g = torch.Generator().manual_seed(seed + 99)
     rng = np.random.default_rng(seed + 99)
     wm, act = [], []
     for _ in range(batches):
         wm.append(float(st.stage2_loss(model, val.batch(rng, size, "clean_true"), g, task_dropout=0.0)["total"]))
-        act.append(float(st.stage3_loss(model, val.batch(rng, size, "clean_deploy"), g)["total"]))
+        act.append(float(st.stage3_loss(model, st.clip_targets(val.batch(rng, size, "clean_deploy"), target_clip), g)["total"]))
     return {"stage2_wm": float(np.mean(wm)), "stage3_act": float(np.mean(act))}
 
 

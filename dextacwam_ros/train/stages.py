@@ -315,6 +315,19 @@ def stage3_loss(model: DexTacWAM, batch: dict[str, torch.Tensor], generator: tor
     return {"act": act, "total": act}
 
 
+def clip_targets(batch: dict[str, torch.Tensor], clip: float | None) -> dict[str, torch.Tensor]:
+    """The batch with its normalised action targets clipped to +-clip (None: unchanged).
+
+    Normalised with q01/q99 (to about [-1, 1]), a dimension that is almost always the same and rarely jumps (a
+    fingertip force, 0 until a contact spike of -180 N) reaches thousands: in the sim push episodes 0.1 % of the
+    target values, all beyond 5, held 99 % of the targets' squared sum with per-step stats (55 % with per-dimension
+    stats), so they, not the motion, set the flow-matching loss. Deployment clips the model's output to
+    +-action_clip (1.5) before denormalising, so a target beyond that is one the deployed model can never emit."""
+    if clip is None:
+        return batch
+    return {**batch, "actions": batch["actions"].clamp(-float(clip), float(clip))}
+
+
 def batches(sample_fn: Any, seed: int) -> Any:
     """Engine batch source: position -> an endless iterator of batches, deterministic in (seed, position)."""
 
@@ -334,6 +347,7 @@ __all__ = [
     "TactileClipSampler",
     "batches",
     "build_latent_cache",
+    "clip_targets",
     "hand_pose_scale",
     "norm_stats",
     "psnr",
