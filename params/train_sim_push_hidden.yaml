@@ -9,10 +9,10 @@ threads: 2
 # Training episodes: the sim expert (dextacwam-sim-record), seeds seed0 .. seed0+count-1, each until the expert is
 # done (about 5.6 s) or duration_s; the closed-loop seeds (30000+) are disjoint.
 episodes: {source: sim, task: push_hidden, count: 32, duration_s: 10.0, seed0: 1001}
-# per-step action stats (docs/architecture.md, 22): with one q01/q99 per dimension pooled over the 54 steps both
-# variants started every chunk 5-8 cm off the anchor on held-out windows (step-0 position error 77 mm with touch,
-# 47 mm without, against 1.6 mm for holding still), and in the closed loop that offset was added again at every
-# chunk, driving the pushing hand out of the workspace
+# per-step action stats (docs/architecture.md, 22 and 27): with one q01/q99 per dimension pooled over the 54 steps
+# both variants started a chunk about 3 cm off the anchor on held-out windows (step-0 position error of the pushing
+# hand 27 mm with touch, 28 mm without, as deployed; 1.6 mm for holding still), and in the closed loop the model with
+# touch added a 2-4 cm offset again at every chunk, walking the hand out of the workspace
 dataset: {cameras: [head], val_fraction: 0.125, anchor_stride: 18, action_norm: per_step}
 stage0: {steps: 600, batch_size: 8, lr: 1.0e-3, weight_decay: 1.0e-4, grad_clip: 1.0}
 stage1: {steps: 150, batch_size: 2, lr: 3.0e-4, weight_decay: 1.0e-4, grad_clip: null}
