@@ -380,6 +380,7 @@ def measure_alone(bag: Path, n: int, period_ms: float, delay_s: float) -> dict[s
 def analyse(a: argparse.Namespace, samples: Path, t0: float) -> dict[str, Any]:
     from dextacwam_ros.bagio import open_bag
     from dextacwam_ros.core.stack_params import StackNodeParams
+    from dextacwam_ros.replay.stamps import read_stamp_ns
 
     lay = load_layout()
     rep = json.loads((a.out / "report.json").read_text())
@@ -407,10 +408,14 @@ def analyse(a: argparse.Namespace, samples: Path, t0: float) -> dict[str, Any]:
     inf_after = [x for x in obs.get("inference_node", []) if x["t"] >= a.warmup and "obs_to_chunk_ms.count" in x]
     topics = {"hand": lay.topic("hand_joint_command"), "chunk": lay.topic("chunk_arms"),
               **{f"ee:{h}": lay.topic("ee_target", hand=h) for h in lay.hands}}
+    counts: Counter[str] = Counter()
+    stamps = []  # the hand commands' header stamps, read from the CDR bytes in the same pass
     with open_bag(a.out / "bag") as b:
-        bag = dict(Counter(m.topic for m in b.messages()))
-        stamps = [(h := m.decode().header.stamp).sec * 1_000_000_000 + h.nanosec for m in b.messages([topics["hand"]])] \
-            if topics["hand"] in bag else []
+        for m in b.messages():
+            counts[m.topic] += 1
+            if m.topic == topics["hand"]:
+                stamps.append(read_stamp_ns(m.rawdata, f"{a.out / 'bag'}: {m.topic}"))
+    bag = dict(counts)
     published = int(ex["executor.ticks"] - ex["executor.ticks_before_first_chunk"]) if "executor.ticks" in ex else None
     window = shipped("executor_node", StackNodeParams).latency_window
     p99s, covered = window_p99s(snaps, a.warmup, window)
