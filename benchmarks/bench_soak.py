@@ -138,25 +138,34 @@ def published_until(snaps: list[dict], stamps_ns: list[int]) -> tuple[int, int |
             int(s["executor.ticks"] - s["executor.ticks_before_first_chunk"]))
 
 
-def counter_checks(bag: dict[str, int], run: dict, topics: dict[str, str], published: int | None,
-                   tol: int, windowed: tuple[int, int | None] | None = None) -> list[tuple[str, Any, Any, bool]]:
-    """(what, in the output bag, counted, consistent). topics: hand, chunk and ee:<hand> topic names; published: the
-    executor's commands at the end (its ticks after the first chunk, from its newest latency snapshot), shown for
-    reference; windowed: published_until's (bag commands, executor's count) over the bag's window, equal within tol
-    once the commands the monitor did not receive are added (without it, the whole run's counts are compared)."""
-    cmd, lost = run["commands"], run.get("commands_not_received") or 0
-    in_bag, at_snap = windowed if windowed is not None else (bag.get(topics["hand"], 0), published)
+def counter_checks(bag: dict[str, int], stamps: dict[str, list[int]], run: dict, topics: dict[str, str],
+                   published: int | None, tol: int, windows: dict[str, tuple[int, int | None]]) -> list[tuple[str, Any, Any, bool | None]]:
+    """(what, in the output bag, counted, consistent: None for a reference row). topics: hand, chunk and ee:<hand>
+    topic names; stamps: the header stamps in the bag of the hand and EE target topics, by topic name; published:
+    the executor's commands at its end (its ticks after the first chunk, newest latency snapshot), for reference;
+    windows: published_until's (messages in the bag, executor's count) over the bag's window for the hand topic and
+    each EE target topic, equal within tol once the messages the monitor did not receive on that topic are added."""
+    cmd = run["commands"]
+    ee = {k[3:]: v for k, v in topics.items() if k.startswith("ee:")}
+    lost = {topics["hand"]: run.get("commands_not_received") or 0,
+            **{v: (run.get("ee_targets_not_received") or {}).get(v) or 0 for v in ee.values()}}
     rows = [("hand commands, monitor's count", bag.get(topics["hand"], 0), cmd, 0),
             ("chunks, monitor's count", bag.get(topics["chunk"], 0), run["chunks_received"], 0),
             ("all recorded messages, monitor's count", sum(bag.values()), run["recorded_messages"], 0),
-            *((f"EE targets {k[3:]}, monitor's hand commands", bag.get(v, 0), cmd, 0) for k, v in topics.items() if k.startswith("ee:")),
-            (f"hand commands up to the executor's last snapshot within the bag + those the monitor did not receive "
-             f"(run.commands_not_received), executor's count at that snapshot (ticks after its first chunk; +-{tol})",
-             in_bag + lost, at_snap, tol)]
-    out = [(what, b, c, c is not None and abs(b - c) <= t) for what, b, c, t in rows]
-    if windowed is not None:  # the whole run, for reference: the executor goes on after the monitor has stopped
-        out.append(("hand commands in the bag, executor's count at its end (reference: different windows)",
-                    bag.get(topics["hand"], 0), published, None))  # consistent: None, not a check
+            *((f"EE targets {h}, monitor's count", bag.get(v, 0), (run.get("ee_targets") or {}).get(v), 0)
+              for h, v in ee.items())]
+    for what, t in (("hand commands", topics["hand"]), *((f"EE targets {h}", v) for h, v in ee.items())):
+        in_bag, at_snap = windows.get(t, (bag.get(t, 0), None))
+        rows.append((f"{what} up to the executor's last snapshot within the bag + those the monitor did not receive, "
+                     f"executor's count at that snapshot (ticks after its first chunk; +-{tol})", in_bag + lost[t], at_snap, tol))
+    out: list[tuple[str, Any, Any, bool | None]] = [(what, b, c, c is not None and abs(b - c) <= t) for what, b, c, t in rows]
+    hands = set(stamps.get(topics["hand"], []))
+    for h, v in ee.items():  # for reference: a tick whose target or hand command the monitor lost differs here
+        out.append((f"EE targets {h} stamped as a hand command in the bag, hand commands (reference)",
+                    sum(1 for t in stamps.get(v, []) if t in hands), cmd, None))
+    # the whole run, for reference: the executor goes on after the monitor has stopped
+    out.append(("hand commands in the bag, executor's count at its end (reference: different windows)",
+                bag.get(topics["hand"], 0), published, None))
     return out
 
 
@@ -409,18 +418,20 @@ def analyse(a: argparse.Namespace, samples: Path, t0: float) -> dict[str, Any]:
     topics = {"hand": lay.topic("hand_joint_command"), "chunk": lay.topic("chunk_arms"),
               **{f"ee:{h}": lay.topic("ee_target", hand=h) for h in lay.hands}}
     counts: Counter[str] = Counter()
-    stamps = []  # the hand commands' header stamps, read from the CDR bytes in the same pass
+    stamped = {v for k, v in topics.items() if k != "chunk"}
+    stamps: dict[str, list[int]] = {t: [] for t in stamped}  # header stamps, read from the CDR bytes in the same pass
     with open_bag(a.out / "bag") as b:
         for m in b.messages():
             counts[m.topic] += 1
-            if m.topic == topics["hand"]:
-                stamps.append(read_stamp_ns(m.rawdata, f"{a.out / 'bag'}: {m.topic}"))
+            if m.topic in stamped:
+                stamps[m.topic].append(read_stamp_ns(m.rawdata, f"{a.out / 'bag'}: {m.topic}"))
     bag = dict(counts)
     published = int(ex["executor.ticks"] - ex["executor.ticks_before_first_chunk"]) if "executor.ticks" in ex else None
     window = shipped("executor_node", StackNodeParams).latency_window
     p99s, covered = window_p99s(snaps, a.warmup, window)
     return {"report": rep, "final": final, "procs": procs, "rss_window": max(p["window_s"] for p in procs.values()),
-            "chunks": (ct, cv), "bag": counter_checks(bag, rep["run"], topics, published, int(lay.rate_hz), published_until(snaps, stamps)),
+            "chunks": (ct, cv), "bag": counter_checks(bag, stamps, rep["run"], topics, published, int(lay.rate_hz),
+                                                 {t: published_until(snaps, v) for t, v in stamps.items()}),
             "chunks_after_warmup": int(inf.get("obs_to_chunk_ms.count", 0) - inf_after[0]["obs_to_chunk_ms.count"]) if inf_after else 0,
             "idle_after": idle_after(snaps, a.warmup, ex), "p99s": p99s, "covered": covered, "window": window,
             "observer_p50": median_in(ct, cv, a.warmup, float("inf")), "trend": trend(ct, cv, a.warmup),

@@ -124,8 +124,14 @@ class Bringup:
         return [c for c in self.children if c.proc.poll() is not None]
 
     def stop(self, grace_s: float = 5.0, names: list[str] | None = None) -> dict[str, int | None]:
-        """SIGINT every (named) child, wait up to grace_s in total, SIGKILL what is left."""
+        """SIGINT every (named) child, wait up to grace_s in total, SIGKILL what is left. Children whose node table
+        entry says stop_last (the monitor) are stopped after the others have exited, with a grace_s of their own."""
         targets = [c for c in self.children if names is None or c.name in names]
+        last = [c for c in targets if stack.node(c.name).stop_last]
+        codes = self._stop_now([c for c in targets if c not in last], grace_s)
+        return {**codes, **self._stop_now(last, grace_s)} if last else codes
+
+    def _stop_now(self, targets: list[Child], grace_s: float) -> dict[str, int | None]:
         for c in targets:
             if c.proc.poll() is None:
                 try:

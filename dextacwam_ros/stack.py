@@ -25,6 +25,7 @@ class NodeSpec:
     process_priority: int = 0  # SCHED_FIFO priority of every thread of the process (middleware included); 0: normal
     thread_priority: int = 0  # SCHED_FIFO priority of the node's own timing thread (executor ticks, replay publishing)
     params: str = ""          # its own params file in params/, given before the stack's (which wins)
+    stop_last: bool = False   # stopped after every other process (a recorder: it takes all they published)
 
     def priority_env(self) -> dict[str, str]:
         """The environment that asks the process for these priorities (applied by core.realtime)."""
@@ -63,8 +64,9 @@ NODES: tuple[NodeSpec, ...] = (
     # The monitor records what the stack commands: at the lowest real-time priority, below every stack
     # process but above any normal-priority job on the machine, which starved it for seconds (commands
     # lost from the report and the output bag once their keep-last queues overflowed).
+    # It is stopped last, so the bag ends with the executor's last complete tick and holds what was queued for it.
     NodeSpec("monitor_node", "dextacwam_ros.nodes.monitor_node", "latency/health report and command recording to a bag", core=False,
-             process_priority=1),
+             process_priority=1, stop_last=True),
     NodeSpec("bag_replay", "dextacwam_ros.nodes.bag_replay", "replay a recorded bag on its topics in real time (stands in for the robot)",
              core=False, process_priority=30, thread_priority=30),  # every thread as its publishing thread (see the executor)
     # the split deployment's link between the robot PC and the GPU server (docs/remote.md); it carries

@@ -67,19 +67,56 @@ def test_window_p99s_takes_non_overlapping_windows_after_warm_up():
     assert p99s == [30.0, 55.0, 65.0, 75.0, 85.0, 95.0] and covered == pytest.approx(6 * 300 / (30 * (95 - 20)))
 
 
+def _ticks(n: int, t0: int = 0) -> list[int]:
+    return [t0 + k * 33_333_333 for k in range(n)]
+
+
+TOPICS = {"hand": "/h", "chunk": "/c", "ee:left": "/l", "ee:right": "/r"}
+
+
+def _run(commands: int, lost: int = 0, ee: dict | None = None, ee_lost: dict | None = None) -> dict:
+    ee = ee or {"/l": commands, "/r": commands}
+    return {"commands": commands, "chunks_received": 10, "recorded_messages": commands + sum(ee.values()) + 30,
+            "commands_not_received": lost, "ee_targets": ee, "ee_targets_not_received": ee_lost or {"/l": lost, "/r": lost}}
+
+
 def test_counter_checks_find_a_missing_command():
-    topics = {"hand": "/h", "chunk": "/c", "ee:left": "/l", "ee:right": "/r"}
-    run = {"commands": 100, "chunks_received": 10, "recorded_messages": 330, "commands_not_received": 0}
-    ok = counter_checks({"/h": 100, "/c": 10, "/l": 100, "/r": 100, "/lat": 20}, run, topics, published=110, tol=30)
-    assert [r[3] for r in ok] == [True] * 6
-    bad = counter_checks({"/h": 99, "/c": 10, "/l": 100, "/r": 100, "/lat": 20}, run, topics, published=140, tol=30)
-    # one lost command; 41 more published than recorded, and the monitor saw no gap for them
-    assert [r[3] for r in bad] == [False, True, False, True, True, False]
-    assert not counter_checks({"/h": 100, "/c": 10, "/l": 100, "/r": 100, "/lat": 20}, run, topics, None, 30)[-1][3]
-    # a monitor that fell behind: 40 commands missing from the bag, all of them seen as gaps in the stamps
-    behind = counter_checks({"/h": 100, "/c": 10, "/l": 100, "/r": 100, "/lat": 20},
-                            {**run, "commands_not_received": 40}, topics, published=140, tol=30)
-    assert [r[3] for r in behind] == [True] * 6
+    ticks = _ticks(100)
+    stamps = {"/h": ticks, "/l": ticks, "/r": ticks}
+    counts = {"/h": 100, "/c": 10, "/l": 100, "/r": 100, "/lat": 20}
+    win = {t: (100, 110) for t in stamps}
+    ok = counter_checks(counts, stamps, _run(100), TOPICS, published=110, tol=30, windows=win)
+    assert [r[3] for r in ok] == [True] * 8 + [None] * 3
+    assert [r[1:3] for r in ok[8:10]] == [(100, 100), (100, 100)]  # every target at a hand command's stamp
+    # one hand command lost from the bag (the monitor's count says 100); 41 more published than recorded, no gap seen
+    bad = counter_checks({**counts, "/h": 99}, {**stamps, "/h": ticks[:50] + ticks[51:]}, _run(100), TOPICS,
+                         published=140, tol=30, windows={t: (99 if t == "/h" else 100, 140) for t in stamps})
+    assert [r[3] for r in bad[:8]] == [False, True, False, True, True, False, False, False]
+    assert bad[8][1:3] == (99, 100)
+    # a monitor that fell behind: 40 of each topic missing from the bag, all of them seen as gaps in the stamps
+    behind = counter_checks(counts, stamps, _run(100, lost=40), TOPICS, published=140, tol=30,
+                            windows={t: (100, 140) for t in stamps})
+    assert [r[3] for r in behind[:8]] == [True] * 8
+
+
+def test_counter_checks_count_each_target_topic_on_its_own():
+    """The monitor loses messages of each topic on its own when it falls behind (their queues overflow at
+    different moments): each EE topic is checked against its own count and its own losses, not the hand's."""
+    ticks = _ticks(100)
+    left = [t for k, t in enumerate(ticks) if not 20 <= k < 23]  # 3 left targets lost, the hand commands kept
+    stamps = {"/h": ticks, "/l": left, "/r": ticks}
+    counts = {"/h": 100, "/c": 10, "/l": 97, "/r": 100, "/lat": 20}
+    run = _run(100, ee={"/l": 97, "/r": 100}, ee_lost={"/l": 3, "/r": 0})
+    wins = {t: (len(v), 100) for t, v in stamps.items()}
+    rows = counter_checks(counts, stamps, run, TOPICS, 100, 0, wins)
+    assert [r[3] for r in rows[:8]] == [True] * 8
+    assert rows[8][1:3] == (97, 100)  # the reference row shows the ticks that differ
+    # the same bag without the monitor seeing the 3 lost: the left windowed check fails, and only that one
+    rows = counter_checks(counts, stamps, {**run, "ee_targets_not_received": {"/l": 0, "/r": 0}}, TOPICS, 100, 0, wins)
+    assert [r[3] for r in rows[5:8]] == [True, False, True]
+    # a bag holding one target more than the monitor counted
+    rows = counter_checks({**counts, "/r": 101}, stamps, run, TOPICS, 100, 0, wins)
+    assert [r[3] for r in rows[3:5]] == [True, False]
 
 
 def _ex(t_s: float, ticks: int, before: int = 10) -> dict:
@@ -99,14 +136,15 @@ def test_counter_checks_compare_the_executor_within_the_bags_window():
     topics = {"hand": "/h", "chunk": "/c"}
     run = {"commands": 600, "chunks_received": 20, "recorded_messages": 620, "commands_not_received": 0}
     bag = {"/h": 600, "/c": 20}
-    rows = counter_checks(bag, run, topics, published=snaps[-1]["executor.ticks"] - 10, tol=30,
-                          windowed=(in_bag, at_snap))
+    rows = counter_checks(bag, {"/h": stamps}, run, topics, published=snaps[-1]["executor.ticks"] - 10, tol=30,
+                          windows={"/h": (in_bag, at_snap)})
     assert rows[-2][3] is True and rows[-1][3] is None  # the windowed check passes; the whole-run row is no check
-    assert not counter_checks(bag, run, topics, published=snaps[-1]["executor.ticks"] - 10, tol=30)[-1][3]
+    # counted over the whole run instead, the executor's 300 later commands make it fail
+    assert not counter_checks(bag, {"/h": stamps}, run, topics, None, 30, {"/h": (600, snaps[-1]["executor.ticks"] - 10)})[-2][3]
     # 50 commands missing in the window and not seen as gaps: the windowed check fails
     lossy = [t for k, t in enumerate(stamps) if not 100 <= k < 150]
-    assert not counter_checks({"/h": 550, "/c": 20}, {**run, "commands": 550}, topics, None, 30,
-                              published_until(snaps, lossy))[-2][3]
+    assert not counter_checks({"/h": 550, "/c": 20}, {"/h": lossy}, {**run, "commands": 550}, topics, None, 30,
+                              {"/h": published_until(snaps, lossy)})[-2][3]
     assert published_until([], stamps) == (600, None) and published_until(snaps, []) == (0, None)
 
 

@@ -114,3 +114,43 @@ def test_ready_watcher_closes():
     watcher = ReadyWatcher(dict(os.environ))
     assert watcher.close() is True
     assert not watcher.context.ok() and not watcher.thread.is_alive()
+
+
+_CHILD = """
+import signal, sys, time
+name, path, linger = sys.argv[1], sys.argv[2], float(sys.argv[3])
+def on_int(*_):
+    with open(path, "a") as fh:
+        fh.write(f"{name} sigint {time.monotonic()}\\n")
+    time.sleep(linger)  # a node finishing its shutdown
+    with open(path, "a") as fh:
+        fh.write(f"{name} exit {time.monotonic()}\\n")
+    sys.exit(0)
+signal.signal(signal.SIGINT, on_int)
+open(path + "." + name, "w").close()
+while True:
+    time.sleep(0.05)
+"""
+
+
+def test_the_recorder_is_stopped_after_the_rest_of_the_stack(tmp_path):
+    """Bringup.stop: the monitor (stop_last in the node table) gets its SIGINT only once every other child has
+    exited, so it records all they published, and it has a grace period of its own."""
+    from dextacwam_ros import stack
+    from dextacwam_ros.bringup import Bringup, Child
+
+    assert [s.name for s in stack.NODES if s.stop_last] == ["monitor_node"]
+    b = Bringup(tmp_path / "stack.yaml", tmp_path / "logs")
+    events = tmp_path / "events"
+    for name, linger in (("monitor_node", 0.0), ("executor_node", 1.0), ("camera_node", 0.3)):
+        proc = subprocess.Popen([sys.executable, "-c", _CHILD, name, str(events), str(linger)], start_new_session=True)
+        b.children.append(Child(name, proc, tmp_path / f"{name}.log"))
+    deadline = time.monotonic() + 30
+    while not all((tmp_path / f"events.{n}").exists() for n in ("monitor_node", "executor_node", "camera_node")):
+        assert time.monotonic() < deadline, "children did not start"
+        time.sleep(0.05)
+    codes = b.stop(grace_s=5.0)
+    assert codes == {"executor_node": 0, "camera_node": 0, "monitor_node": 0}, codes
+    t = {(n, what): float(v) for n, what, v in (line.split() for line in events.read_text().splitlines())}
+    assert t[("monitor_node", "sigint")] >= max(t[("executor_node", "exit")], t[("camera_node", "exit")]), t
+    assert t[("executor_node", "sigint")] < t[("camera_node", "exit")]  # the others are stopped together

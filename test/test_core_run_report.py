@@ -47,6 +47,19 @@ def test_commands_not_received_are_the_stamp_gaps_the_executor_did_not_make():
     assert r.report()["run"]["command_gap_ticks"] == 4
 
 
+def test_ee_targets_are_counted_per_topic_with_their_own_losses():
+    r = RunReport(P)
+    for k in range(10):
+        r.hand_command(k * P, np.zeros(3))
+        if k not in (4, 5):  # two left targets not received, the hand commands of those ticks were
+            r.target("/left", k * P, np.eye(4))
+        r.target("/right", k * P, np.eye(4))
+    r.latency_values("executor_node", {"executor.ticks": "10", "command_gap_ticks": "0"})
+    run = r.report()["run"]
+    assert run["ee_targets"] == {"/left": 8, "/right": 10} and run["commands"] == 10
+    assert run["ee_targets_not_received"] == {"/left": 2, "/right": 0} and run["commands_not_received"] == 0
+
+
 def test_the_run_report_stays_bounded_over_a_long_run():
     r = RunReport(P, window=100, max_changes=5)
     sizes = []

@@ -52,6 +52,9 @@ def test_commands_lie_on_the_tick_grid_and_start_only_after_the_first_chunk(demo
     for h in lay.hands:  # the arms are commanded on the same grid
         arm = header_stamps(record, lay.topic("ee_target", hand=h))
         assert on_tick_grid(arm, lay.period_ns) and all((s - stamps[0]) % lay.period_ns == 0 for s in arm)
+        assert len(arm) == rep["run"]["ee_targets"][lay.topic("ee_target", hand=h)], rep["run"]
+        # the monitor is stopped after the executor: the recording ends with a whole tick, its hand command included
+        assert max(arm) <= stamps[-1], (max(arm), stamps[-1])
 
 
 def test_chunks_are_ordered_and_every_refusal_is_counted_with_its_reason(demo_run):

@@ -30,10 +30,15 @@ class MonitorParams:
     report_period_s: float = param(2.0, "the report file is rewritten this often (and at shutdown)")
     record_chunk_bytes: int = param(1 << 20, "MCAP chunk size of the recording, bytes: the writer holds one chunk "
                                     "(and its message index) in memory, and a crash loses at most that")
+    drain_s: float = param(2.0, "at shutdown, the most seconds spent taking what is still queued (until nothing "
+                           "came for drain_quiet_s) before the bag and the report are closed")
+    drain_quiet_s: float = param(0.3, "the drain ends once no message came for this long")
 
     def __post_init__(self) -> None:
         if self.record_chunk_bytes < 4096:
             raise ParamError(f"record_chunk_bytes must be >= 4096, got {self.record_chunk_bytes}")
+        if not (self.drain_s >= 0 and self.drain_quiet_s > 0):
+            raise ParamError(f"drain_s must be >= 0 and drain_quiet_s > 0, got {self.drain_s}, {self.drain_quiet_s}")
 
 
 # headline figures: (report key, node, latency key)
@@ -192,6 +197,10 @@ class RunReport:
             # span without a command, less the executor's own gaps there (its skipped ticks while commanding)
             "command_gap_ticks": s.gap_ticks,
             "commands_not_received": not_received(s.gap_ticks, self.node_values.get("executor_node", {})),
+            # per EE target topic: received (and recorded), and published but not received, as for the hand commands
+            "ee_targets": {t: st.count for t, st in sorted(self.targets.items())},
+            "ee_targets_not_received": {t: not_received(st.gap_ticks, self.node_values.get("executor_node", {}))
+                                        for t, st in sorted(self.targets.items())},
             "non_finite_commands": self.bad_commands,
             "invalid_se3_commands": self.invalid_se3,
             "recorded_messages": self.recorded,

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +36,8 @@ class MonitorNode(StackNode):
         lay = self.layout
         p = self.declare_configs()[MonitorParams]
         self.record_path, self.report_path, self.record_chunk_bytes = p.record_bag, p.report_file, p.record_chunk_bytes
+        self.drain_s, self.drain_quiet_s = p.drain_s, p.drain_quiet_s
+        self._last_take = time.monotonic()
         self._lock = threading.Lock()
         self.run = RunReport(lay.period_ns)
         self.t_first: int | None = None
@@ -74,6 +77,7 @@ class MonitorNode(StackNode):
             self._take(topic, cls, raw)
 
     def _take(self, topic: str, cls: type, raw: bytes) -> None:
+        self._last_take = time.monotonic()
         now = self.now_ns()
         if self._writer is not None:
             self._writer.write(topic, raw, now, msgtype=self.types[topic])
@@ -147,7 +151,19 @@ class MonitorNode(StackNode):
         else:
             self.set_health("received", ma.OK, "every hand command the executor published was received")
 
+    def drain(self) -> float:
+        """Wait (the spin thread still taking messages) until nothing came for drain_quiet_s, at most drain_s: a
+        monitor that fell behind records what is still queued for it. The bring-up stops it after the rest of
+        the stack, so that is everything they published. Returns the seconds waited."""
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < self.drain_s and time.monotonic() - self._last_take < self.drain_quiet_s:
+            time.sleep(0.05)
+        return time.monotonic() - t0
+
     def on_shutdown(self) -> None:
+        waited = self.drain()
+        if waited >= self.drain_s > 0:
+            self.get_logger().warn(f"still receiving after {waited:.1f} s at shutdown: the bag and the report end here")
         with self._writer_lock:
             self._closing = True  # nothing recorded or counted after this: bag and report agree
             if self._writer is not None:
