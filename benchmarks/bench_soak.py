@@ -180,6 +180,7 @@ def observe(path: Path, domain: int) -> int:
     from trajectory_msgs.msg import MultiDOFJointTrajectory
 
     import msg_adapters as ma
+    from dextacwam_ros.core.shm_prefault import ShmPrefault
     from dextacwam_ros.nodes.common import CHUNK_QOS, COMMAND_QOS, DIAG_QOS, stamp_ns
 
     lay = load_layout()
@@ -207,6 +208,8 @@ def observe(path: Path, domain: int) -> int:
         node.create_subscription(PoseStamped, lay.topic("ee_target", hand=h), lambda _m: st.update(targets=st["targets"] + 1),
                                  COMMAND_QOS)
     node.create_subscription(DiagnosticArray, lay.topic("latency"), on_latency, DIAG_QOS)
+    prefault = ShmPrefault()  # as every stack node does (StackNodeParams.prefault_shm_period_s)
+    node.create_timer(2.0, prefault.poll)
     try:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):

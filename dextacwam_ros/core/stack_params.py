@@ -15,3 +15,6 @@ class StackNodeParams:
     layout_file: str = param("", "layout YAML (empty: the package's params/layout.yaml)")
     latency_window: int = param(300, "samples per sliding latency window")
     health_hold_s: float = param(2.0, "a WARN/ERROR/STALE stays on /diagnostics at least this long")
+    prefault_shm_period_s: float = param(2.0, "look for newly mapped Fast DDS shared-memory segments this often and "
+                                         "populate their pages (core.shm_prefault: resident from the start, no first-"
+                                         "read page faults); 0: off")
