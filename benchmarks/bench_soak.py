@@ -208,7 +208,7 @@ def observe(path: Path, domain: int) -> int:
         node.create_subscription(PoseStamped, lay.topic("ee_target", hand=h), lambda _m: st.update(targets=st["targets"] + 1),
                                  COMMAND_QOS)
     node.create_subscription(DiagnosticArray, lay.topic("latency"), on_latency, DIAG_QOS)
-    prefault = ShmPrefault()  # as every stack node does (StackNodeParams.prefault_shm_period_s)
+    prefault = ShmPrefault()  # as every stack node does (ShmPrefaultParams.prefault_shm_period_s)
     node.create_timer(2.0, prefault.poll)
     try:
         rclpy.spin(node)

@@ -325,11 +325,13 @@ def condition_text(cond: dict[str, Any]) -> list[str]:
 
 
 def training_summary(recipe: dict[str, Any]) -> str:
-    """The recipe settings that tell its trainings apart, in words: action stats, stage-3 steps and target clip."""
+    """The recipe settings that tell its trainings apart, in words: action stats, training-window stride, stage-3
+    steps and target clip."""
     s3 = recipe.get("stage3") or {}
-    norm = (recipe.get("dataset") or {}).get("action_norm", "per_dim")
+    dp = recipe.get("dataset") or {}
     clip = s3.get("target_clip")
-    return (f"action stats {norm}, {s3.get('steps')} stage-3 steps, stage-3 targets "
+    return (f"action stats {dp.get('action_norm', 'per_dim')}, a training window every {dp.get('anchor_stride', 6)} "
+            f"frames, {s3.get('steps')} stage-3 steps, stage-3 targets "
             f"{'clipped to +-' + format(clip, 'g') if clip else 'not clipped'}")
 
 

@@ -17,7 +17,7 @@ from dextacwam_ros.core.preprocess import CameraIngestParams
 from dextacwam_ros.core.rtc import RTCParams, SwitchParams
 from dextacwam_ros.core.run_report import MonitorParams
 from dextacwam_ros.core.scheduler import SchedulerParams
-from dextacwam_ros.core.stack_params import StackNodeParams
+from dextacwam_ros.core.stack_params import ShmPrefaultParams, StackNodeParams
 from dextacwam_ros.core.tactile_health import HealthParamsS, TactileIngestParams
 from dextacwam_ros.policy.capture import CaptureParams
 from dextacwam_ros.policy.chunk_policy import PolicyParams
@@ -30,7 +30,7 @@ from dextacwam_ros.sim.config import SimParams
 
 # What every StackNode (nodes/common.py) declares first, before the configs of its own. bag_replay is a
 # plain rclpy node: its layout_file is ReplayParams'.
-COMMON: tuple[tuple[type, str], ...] = ((StackNodeParams, ""),)
+COMMON: tuple[tuple[type, str], ...] = ((StackNodeParams, ""), (ShmPrefaultParams, ""))
 
 # Keyed by the name a node gives itself in code (a launch file may rename it: zenoh_bridge_<side>).
 NODE_CONFIGS: dict[str, tuple[tuple[type, str], ...]] = {
@@ -44,7 +44,7 @@ NODE_CONFIGS: dict[str, tuple[tuple[type, str], ...]] = {
     "camera_node": (*COMMON, (CameraIngestParams, ""),),
     "monitor_node": (*COMMON, (MonitorParams, ""),),
     "zenoh_bridge": (*COMMON, (BridgeParams, ""),),
-    "bag_replay": ((ReplayParams, ""),),
+    "bag_replay": ((ReplayParams, ""), (ShmPrefaultParams, "")),
     "sim_node": (*COMMON, (SimParams, ""), (LockstepParams, "")),
 }
 
@@ -61,9 +61,10 @@ BEGIN, END = "<!-- node-params:begin -->", "<!-- node-params:end -->"
 def render_table() -> str:
     """The parameter table of docs/architecture.md (generated; `python -m dextacwam_ros.node_configs`)."""
     lines = [BEGIN, "| node | parameter | default | what |", "|---|---|---|---|"]
-    others = [node for node, configs in NODE_CONFIGS.items() if configs[:len(COMMON)] != COMMON]
-    shared = "every node" + (f" but {', '.join(others)}" if others else "")
-    rows = [(shared, row) for cls, prefix in COMMON for row in fields_of(cls, prefix)]
+    rows = []
+    for cls, prefix in COMMON:  # each shared config once, naming the nodes without it
+        others = [node for node, configs in NODE_CONFIGS.items() if (cls, prefix) not in configs]
+        rows += [("every node" + (f" but {', '.join(others)}" if others else ""), row) for row in fields_of(cls, prefix)]
     rows += [(node, row) for node in NODE_CONFIGS for row in node_parameters(node, common=False)]
     for node, (name, default, doc) in rows:
         lines.append(f"| {node} | `{name}` | `{default!r}` | {doc.replace('|', '/')} |")

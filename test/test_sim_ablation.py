@@ -189,9 +189,11 @@ def test_rows_judged_by_another_success_rule_are_not_merged_and_each_table_names
 def test_a_report_of_another_training_is_not_merged_and_the_section_names_the_training() -> None:
     from benchmarks.sim_ablation import merged_conditions, section_text, training_summary
 
-    recipe = {"dataset": {"action_norm": "per_step"}, "stage3": {"steps": 1200, "target_clip": 1.5}}
-    assert training_summary(recipe) == "action stats per_step, 1200 stage-3 steps, stage-3 targets clipped to +-1.5"
-    assert training_summary({"stage3": {"steps": 800}}) == "action stats per_dim, 800 stage-3 steps, stage-3 targets not clipped"
+    recipe = {"dataset": {"action_norm": "per_step", "anchor_stride": 3}, "stage3": {"steps": 1200, "target_clip": 1.5}}
+    assert training_summary(recipe) == ("action stats per_step, a training window every 3 frames, 1200 stage-3 steps, "
+                                        "stage-3 targets clipped to +-1.5")
+    assert training_summary({"stage3": {"steps": 800}}) == ("action stats per_dim, a training window every 6 frames, "
+                                                           "800 stage-3 steps, stage-3 targets not clipped")
     head = {"recipe": "r.yaml", "model": "tiny_head", "task": "push_hidden", "train_seeds": "1..2", "machine": "x86_64",
             "closed_loop": {"task": "push_hidden", "episodes": 2, "seed": 30000, "max_s": 12.0}}
     lock = {"lockstep_s": 0.3, "expert": {"status": "not run", "reason": "no frames"}, "stack_variants": {},
@@ -204,4 +206,5 @@ def test_a_report_of_another_training_is_not_merged_and_the_section_names_the_tr
     (cond,) = merged_conditions(old, new)
     assert list(cond["variants"]) == ["full"]  # vision_only's rows came from another training of that file
     text = section_text({**new, "conditions": [cond]}, "lockstep")
-    assert "--run-dir runs/x --conditions lockstep" in text and "the same recipe (action stats per_step, 1200" in text
+    assert "--run-dir runs/x --conditions lockstep" in text
+    assert "the same recipe (action stats per_step, a training window every 3 frames, 1200" in text

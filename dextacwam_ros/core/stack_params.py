@@ -15,6 +15,18 @@ class StackNodeParams:
     layout_file: str = param("", "layout YAML (empty: the package's params/layout.yaml)")
     latency_window: int = param(300, "samples per sliding latency window")
     health_hold_s: float = param(2.0, "a WARN/ERROR/STALE stays on /diagnostics at least this long")
+
+
+@dataclass
+class ShmPrefaultParams:
+    """Every node of the package, bag_replay included (core.shm_prefault)."""
+
     prefault_shm_period_s: float = param(2.0, "look for newly mapped Fast DDS shared-memory segments this often and "
                                          "populate their pages (core.shm_prefault: resident from the start, no first-"
                                          "read page faults); 0: off")
+
+    def __post_init__(self) -> None:
+        if not self.prefault_shm_period_s >= 0:
+            from dextacwam_ros.core.params import ParamError
+
+            raise ParamError(f"prefault_shm_period_s must be >= 0, got {self.prefault_shm_period_s}")

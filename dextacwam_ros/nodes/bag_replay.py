@@ -20,8 +20,9 @@ from rosgraph_msgs.msg import Clock
 from dextacwam_ros.bagio import BagError
 from dextacwam_ros.core import realtime
 from dextacwam_ros.core.errors import ParamError
+from dextacwam_ros.core.stack_params import ShmPrefaultParams
 from dextacwam_ros.layout import load_layout
-from dextacwam_ros.nodes.common import declare_configs
+from dextacwam_ros.nodes.common import declare_configs, start_shm_prefault
 from dextacwam_ros.nodes.runner import run_node
 from dextacwam_ros.replay import (
     Player,
@@ -51,7 +52,9 @@ class BagReplayNode(Node):
 
     def __init__(self) -> None:
         super().__init__("bag_replay")
-        self.p = p = declare_configs(self, "bag_replay")[ReplayParams]
+        configs = declare_configs(self, "bag_replay")
+        self.p = p = configs[ReplayParams]
+        start_shm_prefault(self, configs[ShmPrefaultParams])  # as every stack node (nodes/common.py)
         cfg = p.config()
         lay = load_layout(p.layout_file or None)
         bag = p.bag

@@ -16,7 +16,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 import msg_adapters as ma
 from dextacwam_ros.core.params import build, fields_of
 from dextacwam_ros.core.shm_prefault import ShmPrefault
-from dextacwam_ros.core.stack_params import StackNodeParams
+from dextacwam_ros.core.stack_params import ShmPrefaultParams, StackNodeParams
 from dextacwam_ros.core.timing import LatencyMonitor
 from dextacwam_ros.layout import Layout, load_layout
 
@@ -100,6 +100,29 @@ class SharedLatency:
             return self._m.snapshot()
 
 
+def start_shm_prefault(node: Node, p: ShmPrefaultParams, count: Any = None) -> ShmPrefault | None:
+    """A steady-clock timer that populates the Fast DDS segments the node's process maps (core.shm_prefault), every
+    p.prefault_shm_period_s (None when 0). count(name, n): where populated segments and failures are counted."""
+    if p.prefault_shm_period_s <= 0:
+        return None
+    pf = ShmPrefault()
+    if pf.why_not:
+        node.get_logger().info(f"shared-memory prefault off: {pf.why_not}")
+
+    def poll() -> None:
+        seen, failures = len(pf.seen), pf.failures
+        pf.poll()
+        if count is not None and len(pf.seen) - seen > pf.failures - failures:
+            count("shm_segments_populated", len(pf.seen) - seen - (pf.failures - failures))
+        if pf.failures > failures:
+            if count is not None:
+                count("shm_populate_failures", pf.failures - failures)
+            node.get_logger().warn(f"shared-memory prefault: {pf.why_not}")
+
+    node.create_timer(p.prefault_shm_period_s, poll, clock=STEADY)
+    return pf
+
+
 class StackNode(Node):
     """A node of the stack: layout, declared parameters, /dextacwam/latency and /diagnostics."""
 
@@ -121,23 +144,8 @@ class StackNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, lay.topic("diagnostics"), DIAG_QOS)
         # on the steady clock: health and latency are reported with use_sim_time too, before the first /clock
         self.create_timer(diag_period_s, self._publish_diagnostics, clock=STEADY)
-        self.shm_prefault = ShmPrefault() if common.prefault_shm_period_s > 0 else None
-        if self.shm_prefault is not None:
-            self.create_timer(common.prefault_shm_period_s, self._prefault_shm, clock=STEADY)
-            if self.shm_prefault.why_not:
-                self.get_logger().info(f"shared-memory prefault off: {self.shm_prefault.why_not}")
+        self.shm_prefault = start_shm_prefault(self, self._configs[ShmPrefaultParams], self.latency.count)
         self.finished = False
-
-    def _prefault_shm(self) -> None:
-        """Populate newly mapped Fast DDS segments (core.shm_prefault); counted as shm_segments_populated."""
-        pf = self.shm_prefault
-        before = len(pf.seen), pf.failures
-        pf.poll()
-        if len(pf.seen) > before[0]:
-            self.latency.count("shm_segments_populated", len(pf.seen) - before[0] - (pf.failures - before[1]))
-        if pf.failures > before[1]:
-            self.latency.count("shm_populate_failures", pf.failures - before[1])
-            self.get_logger().warn(f"shared-memory prefault: {pf.why_not}")
 
     # -- callbacks never kill the node ------------------------------------------------------------
     def _guard(self, fn: Any, what: str) -> Any:
