@@ -32,6 +32,7 @@ import argparse
 import json
 import logging
 import platform
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -147,7 +148,7 @@ def closed_loop(name: str, checkpoint: Path | None, cl: dict[str, Any], run_dir:
             args += ["--sim-time", "-p", f"sim_node:real_time_factor:={factor:g}"]
         if lockstep_s:  # the world waits for the stack: every chunk plays lockstep_s after its observation
             args += ["--lockstep", f"{lockstep_s:g}"]
-        args += list(flags or [])
+        args += [*cl.get("flags", []), *(flags or [])]  # the recipe's closed_loop flags (every run), then the variant's
         t0 = time.perf_counter()
         code = sim_eval(args)
         if code != 0 or not report_path.is_file():
@@ -346,7 +347,7 @@ def section_text(rep: dict[str, Any], kind: str = "rtf") -> str:
     trained = (f"model `{rep['model']}`, trained on the sim expert's `{rep['task']}` episodes (seeds {rep['train_seeds']}, "
                f"`dextacwam-sim-record`'s format), the same recipe{how}, budget and seeds for every variant; then "
                f"`dextacwam-sim-eval --task {cl['task']} --episodes {cl['episodes']} --seed {cl['seed']} --max-s "
-               f"{cl['max_s']:g}` for each (the same sim seeds for every variant, every node of the stack, real DDS)")
+               f"{cl['max_s']:g}{''.join(' ' + shlex.quote(str(x)) for x in cl.get('flags', []))}` for each (the same sim seeds for every variant, every node of the stack, real DDS)")
     wall = f"the closed-loop runs took {loop_wall_s(conds) / 60:.0f} min of wall time in all"
     rd = Path(rep["run_dir"]) if rep.get("run_dir") else None
     run_dir = f" --run-dir {rd.relative_to(ROOT) if rd.is_absolute() and rd.is_relative_to(ROOT) else rd}" if rd else ""

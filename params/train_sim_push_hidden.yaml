@@ -13,7 +13,11 @@ episodes: {source: sim, task: push_hidden, count: 32, duration_s: 10.0, seed0: 1
 # both variants started a chunk about 3 cm off the anchor on held-out windows (step-0 position error of the pushing
 # hand 27 mm with touch, 28 mm without, as deployed; 1.6 mm for holding still), and in the closed loop the model with
 # touch added a 2-4 cm offset again at every chunk, walking the hand out of the workspace
-dataset: {cameras: [head], val_fraction: 0.125, anchor_stride: 18, action_norm: per_step}
+# a training window every 3 frames (1100 windows; 187 at every 18th): trained on every 18th frame only, the model with
+# touch predicted the approach from an episode's frame 0 (left-hand error 21 mm over the chunk on held-out episodes)
+# but from frame 1, where the closed loop makes its first request, a third of it (4.5 against 14 cm back by step 26,
+# on a training episode's own recorded frames): it had learnt the windows, not the task
+dataset: {cameras: [head], val_fraction: 0.125, anchor_stride: 3, action_norm: per_step}
 stage0: {steps: 600, batch_size: 8, lr: 1.0e-3, weight_decay: 1.0e-4, grad_clip: 1.0}
 stage1: {steps: 150, batch_size: 2, lr: 3.0e-4, weight_decay: 1.0e-4, grad_clip: null}
 stage2: {steps: 400, batch_size: 4, lr: 3.0e-4, weight_decay: 1.0e-5, grad_clip: 1.0}
@@ -30,7 +34,12 @@ ablation:
   # real time, and simulated time at 0.3 x (the latency of a machine about 3 x faster; every node on sim_node's /clock)
   # and lock-step at a latency of 0.3 s (--conditions lockstep): every chunk plays 0.3 s of simulated time after its
   # observation, whatever the machine (docs/sim.md "Lock-step")
-  closed_loop: {task: push_hidden, episodes: 20, seed: 30000, max_s: 12.0, real_time_factor: [1.0, 0.3], lockstep_s: 0.3}
+  # every variant samples its chunks from noise (noise_scale 1, the paper's sampling) instead of the stack's default
+  # zero-noise start: on the 4 held-out episodes the model with touch started from zero noise predicted the pushing
+  # hand 221 mm off the expert over its first chunk (frame 0) and 102 mm at frame 15, against 25 and 36 mm sampled
+  # from noise (seed 100; 28 against 28 mm at frame 60)
+  closed_loop: {task: push_hidden, episodes: 20, seed: 30000, max_s: 12.0, real_time_factor: [1.0, 0.3], lockstep_s: 0.3,
+                flags: [-p, "inference_node:noise_scale:=1.0"]}
   stack_variants:                      # a trained variant again, with other dextacwam-sim-eval flags
     # vision_only: the variant that succeeds at real time, so that the stack setting can make a difference. At real
     # time its obs->chunk (about 0.34 s, 10 ticks) is the synchronous client's pause per chunk; the synchronous client
