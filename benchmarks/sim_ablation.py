@@ -344,10 +344,11 @@ def section_text(rep: dict[str, Any], kind: str = "rtf") -> str:
     cl = rep["closed_loop"]
     conds = of_kind(conditions(rep), kind)
     how = f" ({rep['training']})" if rep.get("training") else ""
+    flags = "".join(" " + shlex.quote(str(x)) for x in cl.get("flags", []))  # the recipe's, for every run
     trained = (f"model `{rep['model']}`, trained on the sim expert's `{rep['task']}` episodes (seeds {rep['train_seeds']}, "
                f"`dextacwam-sim-record`'s format), the same recipe{how}, budget and seeds for every variant; then "
                f"`dextacwam-sim-eval --task {cl['task']} --episodes {cl['episodes']} --seed {cl['seed']} --max-s "
-               f"{cl['max_s']:g}{''.join(' ' + shlex.quote(str(x)) for x in cl.get('flags', []))}` for each (the same sim seeds for every variant, every node of the stack, real DDS)")
+               f"{cl['max_s']:g}{flags}` for each (the same sim seeds for every variant, every node of the stack, real DDS)")
     wall = f"the closed-loop runs took {loop_wall_s(conds) / 60:.0f} min of wall time in all"
     rd = Path(rep["run_dir"]) if rep.get("run_dir") else None
     run_dir = f" --run-dir {rd.relative_to(ROOT) if rd.is_absolute() and rd.is_relative_to(ROOT) else rd}" if rd else ""
