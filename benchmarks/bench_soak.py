@@ -181,6 +181,7 @@ def observe(path: Path, domain: int) -> int:
 
     import msg_adapters as ma
     from dextacwam_ros.core.shm_prefault import ShmPrefault
+    from dextacwam_ros.core.stack_params import ShmPrefaultParams
     from dextacwam_ros.nodes.common import CHUNK_QOS, COMMAND_QOS, DIAG_QOS, stamp_ns
 
     lay = load_layout()
@@ -208,8 +209,8 @@ def observe(path: Path, domain: int) -> int:
         node.create_subscription(PoseStamped, lay.topic("ee_target", hand=h), lambda _m: st.update(targets=st["targets"] + 1),
                                  COMMAND_QOS)
     node.create_subscription(DiagnosticArray, lay.topic("latency"), on_latency, DIAG_QOS)
-    prefault = ShmPrefault()  # as every stack node does (ShmPrefaultParams.prefault_shm_period_s)
-    node.create_timer(2.0, prefault.poll)
+    prefault = ShmPrefault()  # as every stack node does, at its default period
+    node.create_timer(ShmPrefaultParams().prefault_shm_period_s, prefault.poll)
     try:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):

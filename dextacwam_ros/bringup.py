@@ -28,6 +28,7 @@ import yaml
 from dextacwam_ros import stack
 from dextacwam_ros.core.rtc import SwitchParams, SwitchPolicy
 from dextacwam_ros.core.shm_prefault import ShmPrefault
+from dextacwam_ros.core.stack_params import ShmPrefaultParams
 from dextacwam_ros.layout import params_dir
 from dextacwam_ros.nodes.runner import PARENT_PID_ENV
 from dextacwam_ros.ros_env import clean_shm_zombies, configure_ros_env
@@ -471,9 +472,10 @@ def run(a: argparse.Namespace) -> int:
             replay = b.start("bag_replay", extra)
             print(f"[bringup] replaying {a.bag} at {a.rate}x", flush=True)
         t_replay = time.monotonic()
-        prefault, t_prefault = ShmPrefault(), 0.0  # the watcher's participant maps the nodes' segments (as a node does)
+        # the watcher's participant maps the nodes' segments: populated as a node does, at a node's default period
+        prefault, t_prefault, prefault_s = ShmPrefault(), 0.0, ShmPrefaultParams().prefault_shm_period_s
         while not stop.is_set():
-            if time.monotonic() - t_prefault >= 2.0:
+            if time.monotonic() - t_prefault >= prefault_s:
                 prefault.poll()
                 t_prefault = time.monotonic()
             if replay is not None and replay.proc.poll() is not None:
